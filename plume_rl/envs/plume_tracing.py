@@ -1,0 +1,327 @@
+"""The plume-tracing environment: a thin TorchRL shell around the batched physics core."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from plume_rl.envs.scenario import Scenario, build_plume_model, load_scenario
+from plume_rl.physics import PlumeModel
+
+__all__ = ["OUTCOMES", "PlumeTracingEnv"]
+
+#: Episode outcomes, indexed by the ``outcome`` entry (0 while the episode runs).
+OUTCOMES: tuple[str, ...] = ("running", "found", "lost", "out", "timeout")
+
+
+class PlumeTracingEnv(EnvBase):
+    """An AUV tracing a chemical plume to its source (Hu, Song & Chen 2019, Sections III and VI-A).
+
+    ## Description
+    A source on the seafloor releases filaments (eq. 2-3) into a turbulent flow. The vehicle moves at constant speed
+    over ground in a 2-D rectangle and chooses its heading every step; it senses the concentration and the flow
+    velocity where it is, and knows its own position (navigation). ``B = P · K`` vehicles run at once: ``P`` plume
+    realisations, each shared by ``K`` vehicles (``vehicles_per_plume``), so one plume simulation serves ``K``
+    episodes.
+
+    ## Action
+    ``action``, shape ``(B, 1)``: the heading (rad, anticlockwise from +x) in ``[-π, π]``.
+
+    ## Observation
+    ========================  ========  ==================================================================
+    key                       shape     meaning
+    ========================  ========  ==================================================================
+    ``position``              (B, 2)    vehicle position (m)
+    ``heading``               (B, 1)    heading held during the last step (rad); random at reset
+    ``flow``                  (B, 2)    flow velocity at the vehicle (m/s), with sensor noise
+    ``concentration``         (B, 1)    concentration reading, with sensor noise, clipped at 0
+    ``detection``             (B, 1)    1.0 if the reading is at or above the threshold, else 0.0
+    ``time``                  (B, 1)    time since the episode started (s)
+    ``outcome``               (B, 1)    0 running, 1 found, 2 lost, 3 out, 4 timeout (see :data:`OUTCOMES`)
+    ``("truth", "source")``   (B, 2)    the source position (m): ground truth for evaluation and plots,
+                                        not for policies
+    ========================  ========  ==================================================================
+
+    ## Reward (eq. 28, every value configurable in the scenario's ``reward:`` section)
+    ``found`` (+100) on reaching the source within ``success_radius`` during the step; ``out`` (-100) on leaving
+    the region; ``lost`` (-100) once ``lost_after`` seconds pass without a detection; otherwise ``detection`` (+1)
+    or ``no_detection`` (0).
+
+    ## Termination and truncation
+    ``terminated`` is set by found, out and lost; ``truncated`` by reaching ``max_steps`` (outcome ``timeout``).
+
+    ## Starting state
+    On each reset the source is drawn from the scenario's ``source`` box, the flow realisation is drawn anew and the
+    plume is spun up for ``plume.spin_up`` seconds; the vehicle starts downstream of the source (``start``). With
+    ``K > 1``, a plume is redrawn only when all its ``K`` vehicles reset together (e.g. on a full reset); a vehicle
+    that resets alone restarts on its running plume.
+
+    Spinning up a plume takes ``spin_up / dt`` physics steps. So that a partial reset does not stall the batch, the
+    env simulates ``spare_plumes`` extra plumes alongside the active ones, in the same batched step; a reset plume is
+    replaced by a spare that has run for at least ``spin_up`` seconds, and that spare's row starts a fresh plume. If
+    no spare is ready, the plume is spun up on the spot (correct, only slower).
+
+    Args:
+        scenario: A :class:`Scenario`, a built-in name or a YAML path.
+        num_plumes: Number of independent plume realisations ``P``.
+        vehicles_per_plume: ``K``; defaults to the scenario's.
+        device: Torch device.
+        seed: Seed of the env's generator; ``None`` draws one from torch's default generator.
+        spare_plumes: Plumes simulated ahead for partial resets; default ``P`` when ``K == 1`` and the plume
+            needs a spin-up, else 0.
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        scenario: Scenario | str = "paper",
+        num_plumes: int = 1,
+        vehicles_per_plume: int | None = None,
+        *,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+        spare_plumes: int | None = None,
+    ) -> None:
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        if num_plumes < 1:
+            raise ValueError(f"num_plumes must be >= 1, got {num_plumes}")
+        self.num_plumes = num_plumes
+        self.vehicles_per_plume = vehicles_per_plume or self.scenario.vehicles_per_plume
+        if self.vehicles_per_plume < 1:
+            raise ValueError(f"vehicles_per_plume must be >= 1, got {self.vehicles_per_plume}")
+        super().__init__(device=device, batch_size=torch.Size([num_plumes * self.vehicles_per_plume]))
+        self.model: PlumeModel = build_plume_model(self.scenario, device=str(self.device))
+        if spare_plumes is None:
+            needs = self.vehicles_per_plume == 1 and self.model.spin_up_time > 0
+            spare_plumes = num_plumes if needs else 0
+        if spare_plumes < 0:
+            raise ValueError(f"spare_plumes must be >= 0, got {spare_plumes}")
+        self.spare_plumes = spare_plumes
+        self._spare_age = torch.zeros(spare_plumes)
+        self.region = self.scenario.rect
+        self.rng = torch.Generator(device=self.device)
+        self.rng.manual_seed(torch.seed() if seed is None else seed)
+        self._plume: TensorDict | None = None
+        b = self.batch_size[0]
+        zeros = torch.zeros(b, device=self.device)
+        self._pos = torch.zeros(b, 2, device=self.device)
+        self._heading = zeros.clone()
+        self._time = zeros.clone()
+        self._since = zeros.clone()
+        self._steps = torch.zeros(b, dtype=torch.long, device=self.device)
+        self._make_spec()
+
+    # ------------------------------------------------------------------ TorchRL skeleton
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        s = self.scenario
+        k, dt = self.vehicles_per_plume, s.dt
+        heading = tensordict.get("action").reshape(-1).clamp(-math.pi, math.pi)
+        old = self._pos
+        new = old + (s.vehicle_speed * dt) * torch.stack([heading.cos(), heading.sin()], dim=-1)
+        self._plume = self.model.step(self._plume, dt, generator=self.rng)
+        self._spare_age += dt
+        self._pos, self._heading = new, heading
+        self._time = self._time + dt
+        self._steps = self._steps + 1
+        conc, flow = self._sense(new)
+        detected = conc >= s.sensor.threshold
+        self._since = torch.where(detected, torch.zeros_like(self._since), self._since + dt)
+
+        source = self.model.source(self._active).repeat_interleave(k, dim=0)
+        found = _segment_distance(old, new, source) <= s.success_radius
+        out = ~self.region.contains(new) & ~found
+        lost = (self._since >= s.lost_after - 1e-6) & ~found & ~out
+        terminated = found | out | lost
+        truncated = (self._steps >= s.max_steps) & ~terminated
+        r = s.reward
+        reward = torch.where(detected, r.detection, r.no_detection)
+        reward = torch.where(lost, r.lost, reward)
+        reward = torch.where(out, r.out, reward)
+        reward = torch.where(found, r.found, reward)
+        outcome = found.long() * 1 + lost.long() * 2 + out.long() * 3 + truncated.long() * 4
+        return self._observation(conc, flow, detected, outcome, source).update(
+            {
+                "reward": reward.unsqueeze(-1),
+                "terminated": terminated.unsqueeze(-1),
+                "truncated": truncated.unsqueeze(-1),
+                "done": (terminated | truncated).unsqueeze(-1),
+            }
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None, **kwargs: Any) -> TensorDictBase:
+        b, p, k = self.batch_size[0], self.num_plumes, self.vehicles_per_plume
+        reset = tensordict.get("_reset", None) if tensordict is not None else None
+        if reset is None or self._plume is None:
+            mask = torch.ones(b, dtype=torch.bool, device=self.device)
+        else:
+            mask = reset.reshape(b).to(self.device)
+        plume_mask = mask.view(p, k).all(dim=1)
+        if self._plume is None:
+            self._plume = self._new_plumes(p + self.spare_plumes)
+            self._spare_age.fill_(self.model.spin_up_time)
+        elif plume_mask.any():
+            self._replace_plumes(plume_mask.nonzero().squeeze(-1))
+        start = self._draw_starts()
+        heading = (torch.rand(b, generator=self.rng, device=self.device) * 2 - 1) * math.pi
+        self._pos = torch.where(mask.unsqueeze(-1), start, self._pos)
+        self._heading = torch.where(mask, heading, self._heading)
+        zero = torch.zeros_like(self._time)
+        self._time = torch.where(mask, zero, self._time)
+        self._since = torch.where(mask, zero, self._since)
+        self._steps = torch.where(mask, torch.zeros_like(self._steps), self._steps)
+        conc, flow = self._sense(self._pos)
+        detected = conc >= self.scenario.sensor.threshold
+        source = self.model.source(self._active).repeat_interleave(k, dim=0)
+        outcome = torch.zeros(b, dtype=torch.long, device=self.device)
+        false = torch.zeros(b, 1, dtype=torch.bool, device=self.device)
+        return self._observation(conc, flow, detected, outcome, source).update(
+            {"terminated": false, "truncated": false.clone(), "done": false.clone()}
+        )
+
+    def _make_spec(self) -> None:
+        b, dev = self.batch_size[0], self.device
+        f32 = torch.float32
+        self.observation_spec = Composite(
+            position=Unbounded(shape=(b, 2), dtype=f32, device=dev),
+            heading=Bounded(low=-math.pi, high=math.pi, shape=(b, 1), dtype=f32, device=dev),
+            flow=Unbounded(shape=(b, 2), dtype=f32, device=dev),
+            concentration=Bounded(low=0.0, high=math.inf, shape=(b, 1), dtype=f32, device=dev),
+            detection=Bounded(low=0.0, high=1.0, shape=(b, 1), dtype=f32, device=dev),
+            time=Unbounded(shape=(b, 1), dtype=f32, device=dev),
+            outcome=Categorical(len(OUTCOMES), shape=(b, 1), dtype=torch.long, device=dev),
+            truth=Composite(source=Unbounded(shape=(b, 2), dtype=f32, device=dev), shape=(b,), device=dev),
+            shape=(b,),
+            device=dev,
+        )
+        self.action_spec = Bounded(low=-math.pi, high=math.pi, shape=(b, 1), dtype=f32, device=dev)
+        self.reward_spec = Unbounded(shape=(b, 1), dtype=f32, device=dev)
+        done = Categorical(2, shape=(b, 1), dtype=torch.bool, device=dev)
+        self.full_done_spec = Composite(
+            done=done.clone(), terminated=done.clone(), truncated=done.clone(), shape=(b,), device=dev
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.rng.manual_seed(torch.seed() if seed is None else seed)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def _active(self) -> TensorDict:
+        """The ``P`` plumes the vehicles are on (rows ``P:`` of the state are spares)."""
+        return self._plume[: self.num_plumes]
+
+    def _replace_plumes(self, idx: torch.Tensor) -> None:
+        """Gives the plumes ``idx`` new realisations, from ready spares where possible."""
+        p, spin = self.num_plumes, self.model.spin_up_time
+        ready = (self._spare_age >= spin - 1e-6).nonzero().squeeze(-1)
+        m = min(idx.numel(), ready.numel())
+        if m:
+            spare_rows = ready[:m] + p
+            self._plume[idx[:m]] = self._plume[spare_rows]
+            self._plume[spare_rows] = self._new_plumes(m, spin_up=False)
+            self._spare_age[ready[:m]] = 0.0
+        if idx.numel() > m:
+            self._plume[idx[m:]] = self._new_plumes(idx.numel() - m)
+
+    def _new_plumes(self, n: int, spin_up: bool = True) -> TensorDict:
+        """``n`` fresh plume realisations with sources drawn from the scenario."""
+        src_cfg = self.scenario.source
+        source = None
+        if self.scenario.plume.model == "filaments":
+            u = torch.rand(n, 2, generator=self.rng, device=self.device)
+            lo = torch.tensor([src_cfg.x[0], src_cfg.y[0]], device=self.device)
+            hi = torch.tensor([src_cfg.x[1], src_cfg.y[1]], device=self.device)
+            source = lo + (hi - lo) * u
+        return self.model.reset(
+            n, dt=self.scenario.dt, generator=self.rng, device=self.device, source=source, spin_up=spin_up
+        )
+
+    def _draw_starts(self) -> torch.Tensor:
+        """A start position for every vehicle (only the reset rows are used), shape ``(B, 2)``."""
+        st, k, b = self.scenario.start, self.vehicles_per_plume, self.batch_size[0]
+        source = self.model.source(self._active).repeat_interleave(k, dim=0)
+        mean = self.model.mean_velocity(self._active).repeat_interleave(k, dim=0)
+        e = mean / mean.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        n = torch.stack([-e[:, 1], e[:, 0]], dim=-1)
+        u = torch.rand(b, 2, generator=self.rng, device=self.device)
+        d = st.downstream[0] + (st.downstream[1] - st.downstream[0]) * u[:, :1]
+        c = st.crosswind[0] + (st.crosswind[1] - st.crosswind[0]) * u[:, 1:]
+        pos = source + d * e + c * n
+        r, m = self.region, st.margin
+        lo = torch.tensor([r.x_min + m, r.y_min + m], device=self.device)
+        hi = torch.tensor([r.x_max - m, r.y_max - m], device=self.device)
+        return torch.maximum(torch.minimum(pos, hi), lo)
+
+    def _sense(self, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Concentration ``(B,)`` and flow ``(B, 2)`` readings at the vehicles, with sensor noise."""
+        p, k, sensor = self.num_plumes, self.vehicles_per_plume, self.scenario.sensor
+        pts = pos.view(p, k, 2)
+        conc = self.model.concentration(self._active, pts).reshape(-1)
+        flow = self.model.velocity(self._active, pts).reshape(-1, 2)
+        if sensor.concentration_noise > 0:
+            noise = torch.randn(conc.shape, generator=self.rng, device=self.device)
+            conc = (conc + sensor.concentration_noise * noise).clamp_min(0.0)
+        if sensor.flow_noise > 0:
+            flow = flow + sensor.flow_noise * torch.randn(flow.shape, generator=self.rng, device=self.device)
+        return conc, flow
+
+    def _observation(
+        self,
+        conc: torch.Tensor,
+        flow: torch.Tensor,
+        detected: torch.Tensor,
+        outcome: torch.Tensor,
+        source: torch.Tensor,
+    ) -> TensorDict:
+        return TensorDict(
+            {
+                "position": self._pos.clone(),
+                "heading": self._heading.unsqueeze(-1),
+                "flow": flow,
+                "concentration": conc.unsqueeze(-1),
+                "detection": detected.to(torch.float32).unsqueeze(-1),
+                "time": self._time.unsqueeze(-1),
+                "outcome": outcome.unsqueeze(-1),
+                "truth": {"source": source},
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    # ------------------------------------------------------------------ public queries
+    @property
+    def plume_state(self) -> TensorDict | None:
+        """The physics state of the ``P`` plumes the vehicles are on (``None`` before the first reset)."""
+        return None if self._plume is None else self._active
+
+    def concentration_at(self, points: torch.Tensor) -> torch.Tensor:
+        """Noise-free concentration of each plume at query points, e.g. a grid for plotting.
+
+        Args:
+            points: Positions (m), shape ``(P, N, 2)``.
+
+        Returns:
+            Concentration, shape ``(P, N)``.
+        """
+        if self._plume is None:
+            raise RuntimeError("reset the env before querying the plume")
+        return self.model.concentration(self._active, points.to(self.device))
+
+    def flow_at(self, points: torch.Tensor) -> torch.Tensor:
+        """Noise-free flow velocity of each plume at query points ``(P, N, 2)`` (m), shape ``(P, N, 2)`` (m/s)."""
+        if self._plume is None:
+            raise RuntimeError("reset the env before querying the plume")
+        return self.model.velocity(self._active, points.to(self.device))
+
+
+def _segment_distance(a: torch.Tensor, b: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    """Distance from points ``p`` to segments ``a→b``, all shape ``(B, 2)``, result ``(B,)``."""
+    ab = b - a
+    t = ((p - a) * ab).sum(-1) / ab.square().sum(-1).clamp_min(1e-12)
+    closest = a + t.clamp(0.0, 1.0).unsqueeze(-1) * ab
+    return (p - closest).norm(dim=-1)

@@ -1,0 +1,320 @@
+"""Scenarios: everything that defines a plume-tracing task, loaded from ``envs/*.yaml``.
+
+A scenario file has the sections below (every key optional unless marked; units in brackets). Loading checks every key
+and type and names the offending key and file. See ``docs/scenarios.md`` for the full reference.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from plume_rl.config import ConfigError, from_dict, load_yaml, merge
+from plume_rl.physics import (
+    ColouredNoise,
+    FarrellFlow,
+    FilamentParams,
+    FilamentPlume,
+    PlumeModel,
+    RecordedPlume,
+    Rect,
+    UniformFlow,
+    load_recording,
+)
+
+__all__ = [
+    "FlowConfig",
+    "PlumeConfig",
+    "RewardConfig",
+    "Scenario",
+    "SensorConfig",
+    "StartConfig",
+    "SourceConfig",
+    "available_scenarios",
+    "build_plume_model",
+    "load_scenario",
+    "scenario_dir",
+]
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    """The flow (``flow:`` section).
+
+    Attributes:
+        kind: ``uniform`` (steady, the same everywhere) or ``farrell`` (Farrell et al. 2002 meandering wind).
+        speed: Mean flow speed [m/s].
+        direction_deg: Range the mean direction is drawn from per plume [degrees anticlockwise from +x].
+        grid: Grid nodes ``[nx, ny]`` of the Farrell model.
+        diffusivity: ``[Kx, Ky]`` of the Farrell model [m²/s].
+        noise_gain: Gain of the corner coloured noise [m/s]; its stationary std is ``gain·sqrt(bandwidth/(4·damping))``.
+        noise_damping: Damping ratio of the corner noise [-].
+        noise_bandwidth: Angular frequency of the corner noise [rad/s].
+        substeps: Explicit sub-steps of the Farrell model per env step.
+    """
+
+    kind: Literal["uniform", "farrell"] = "farrell"
+    speed: float = 1.0
+    direction_deg: tuple[float, float] = (0.0, 0.0)
+    grid: tuple[int, int] = (21, 21)
+    diffusivity: tuple[float, float] = (2.0, 2.0)
+    noise_gain: float = 0.5
+    noise_damping: float = 0.1
+    noise_bandwidth: float = 0.2
+    substeps: int = 3
+
+
+@dataclass(frozen=True)
+class PlumeConfig:
+    """The plume (``plume:`` section).
+
+    Attributes:
+        model: ``filaments`` (simulated, eq. 2-3) or ``recorded`` (replayed from ``path``).
+        path: A recorded plume file (``.npz``, see :mod:`plume_rl.physics.recorded`); relative paths are taken from
+            the scenario file's folder. Required when ``model: recorded``.
+        release_rate: Filaments released per second [1/s].
+        max_age: Filament lifetime [s].
+        initial_size: Initial filament size (std of its Gaussian) [m].
+        growth_rate: Growth of the filament variance with age [m²/s].
+        dispersion: Filament random-walk intensity [m/√s].
+        amount: Chemical per filament [concentration·m²].
+        spin_up: Simulated time before ``t = 0`` so that a plume exists at the start [s].
+    """
+
+    model: Literal["filaments", "recorded"] = "filaments"
+    path: str | None = None
+    release_rate: float = 10.0
+    max_age: float = 150.0
+    initial_size: float = 0.5
+    growth_rate: float = 0.02
+    dispersion: float = 0.3
+    amount: float = 1.0
+    spin_up: float = 120.0
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """Where the source is drawn from per plume (``source:`` section), uniform in a box.
+
+    Attributes:
+        x: Range of the source x [m].
+        y: Range of the source y [m].
+    """
+
+    x: tuple[float, float] = (20.0, 40.0)
+    y: tuple[float, float] = (30.0, 70.0)
+
+
+@dataclass(frozen=True)
+class StartConfig:
+    """Where the vehicle starts, relative to the source and the plume's mean flow (``start:`` section).
+
+    The start is ``source + d·ê + c·n̂`` with ``ê`` the mean-flow direction and ``n̂`` its normal, ``d`` and ``c``
+    uniform in the ranges below, then clipped into the region (less ``margin``). Downstream starts are where the
+    plume can be met.
+
+    Attributes:
+        downstream: Range of the distance along the mean flow [m].
+        crosswind: Range of the offset across it [m].
+        margin: Distance kept from the region's edges [m].
+    """
+
+    downstream: tuple[float, float] = (20.0, 50.0)
+    crosswind: tuple[float, float] = (-10.0, 10.0)
+    margin: float = 2.0
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """The vehicle's sensors (``sensor:`` section).
+
+    Attributes:
+        threshold: Concentration at or above which a detection is reported [concentration].
+        concentration_noise: Std of additive Gaussian noise on the concentration reading [concentration].
+        flow_noise: Std of additive Gaussian noise on each flow component [m/s].
+    """
+
+    threshold: float = 0.1
+    concentration_noise: float = 0.0
+    flow_noise: float = 0.0
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Rewards of eq. 28 (``reward:`` section).
+
+    Attributes:
+        detection: Reward for a step that ends with a detection.
+        no_detection: Reward for a step without one.
+        found: Reward for reaching the source (replaces the step reward).
+        lost: Reward when no detection has occurred for ``lost_after`` seconds.
+        out: Reward for leaving the region.
+    """
+
+    detection: float = 1.0
+    no_detection: float = 0.0
+    found: float = 100.0
+    lost: float = -100.0
+    out: float = -100.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A plume-tracing task.
+
+    Attributes:
+        name: Short name.
+        description: One line shown in listings.
+        region: ``[x_min, x_max, y_min, y_max]`` of the search region [m].
+        dt: Env step [s].
+        max_steps: Steps before an episode is truncated (``timeout``).
+        vehicle_speed: Vehicle speed over ground [m/s].
+        success_radius: Distance to the source that counts as found [m].
+        lost_after: Time without detection after which the episode ends as ``lost`` [s].
+        vehicles_per_plume: Vehicles ``K`` that share each plume realisation.
+        flow: The flow.
+        plume: The plume.
+        source: Source distribution.
+        start: Start distribution.
+        sensor: Sensors.
+        reward: Rewards.
+    """
+
+    name: str = "custom"
+    description: str = ""
+    region: tuple[float, float, float, float] = (0.0, 100.0, 0.0, 100.0)
+    dt: float = 1.0
+    max_steps: int = 500
+    vehicle_speed: float = 1.0
+    success_radius: float = 2.0
+    lost_after: float = 60.0
+    vehicles_per_plume: int = 1
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    plume: PlumeConfig = field(default_factory=PlumeConfig)
+    source: SourceConfig = field(default_factory=SourceConfig)
+    start: StartConfig = field(default_factory=StartConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    base_dir: str = "."  # folder relative paths are taken from; set by the loader
+
+    def __post_init__(self) -> None:
+        checks = {
+            "dt": self.dt > 0,
+            "max_steps": self.max_steps > 0,
+            "vehicle_speed": self.vehicle_speed > 0,
+            "success_radius": self.success_radius > 0,
+            "lost_after": self.lost_after > 0,
+            "vehicles_per_plume": self.vehicles_per_plume >= 1,
+            "sensor.threshold": self.sensor.threshold >= 0,
+            "sensor.concentration_noise": self.sensor.concentration_noise >= 0,
+            "sensor.flow_noise": self.sensor.flow_noise >= 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"'{bad[0]}' has an invalid value (must be positive / non-negative)")
+        Rect(*self.region)
+        if self.plume.model == "recorded" and not self.plume.path:
+            raise ValueError("'plume.path' is required when plume.model is 'recorded'")
+
+    @property
+    def rect(self) -> Rect:
+        """The search region."""
+        return Rect(*self.region)
+
+
+def scenario_dir() -> Path:
+    """The folder of the built-in scenario files (the repository's ``envs/``)."""
+    return Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def available_scenarios() -> list[str]:
+    """Names of the built-in scenarios."""
+    return sorted(p.stem for p in scenario_dir().glob("*.yaml"))
+
+
+def load_scenario(scenario: str | os.PathLike | Scenario = "paper", **overrides: Any) -> Scenario:
+    """Loads a scenario by name or path, with optional overrides.
+
+    Args:
+        scenario: A built-in name (see :func:`available_scenarios`), a path to a YAML file, or a :class:`Scenario`.
+        **overrides: Values that replace the file's; nested sections are given as dicts, e.g.
+            ``flow={"speed": 0.5}``.
+
+    Returns:
+        The validated scenario.
+
+    Raises:
+        FileNotFoundError: If the name or path does not exist.
+        ConfigError: If a key is unknown, a value has the wrong type or is invalid; the message names key and file.
+    """
+    from plume_rl.config import to_dict
+
+    if isinstance(scenario, Scenario):
+        data, source, base = to_dict(scenario), "overrides", scenario.base_dir
+    else:
+        text = str(scenario)
+        path = Path(text)
+        if path.suffix not in (".yaml", ".yml"):
+            path = scenario_dir() / f"{text}.yaml"
+            if not path.is_file():
+                raise FileNotFoundError(
+                    f"unknown scenario '{text}': not a built-in ({', '.join(available_scenarios())}) "
+                    f"and not a .yaml path"
+                )
+        data, source, base = load_yaml(path), str(path), str(path.resolve().parent)
+        if "base_dir" in data:
+            raise ConfigError(f"'base_dir' in {source}: unknown key (it is set by the loader)")
+    if overrides:
+        data = merge(data, overrides)
+        source = f"{source} (with overrides {sorted(overrides)})"
+    data["base_dir"] = base
+    return from_dict(Scenario, data, source=source)
+
+
+def build_plume_model(scenario: Scenario, device: str = "cpu") -> PlumeModel:
+    """The physics backend a scenario describes.
+
+    Args:
+        scenario: The scenario.
+        device: Device of recorded fields.
+
+    Returns:
+        A :class:`~plume_rl.physics.FilamentPlume` or :class:`~plume_rl.physics.RecordedPlume`.
+    """
+    region = scenario.rect
+    p = scenario.plume
+    if p.model == "recorded":
+        path = Path(p.path or "")
+        if not path.is_absolute():
+            path = Path(scenario.base_dir) / path
+        return RecordedPlume(load_recording(path), horizon=scenario.max_steps * scenario.dt, device=device)
+    f = scenario.flow
+    if f.kind == "uniform":
+        flow = UniformFlow(speed=f.speed, direction_deg=f.direction_deg)
+    else:
+        try:
+            flow = FarrellFlow(
+                region=region,
+                shape=f.grid,
+                speed=f.speed,
+                direction_deg=f.direction_deg,
+                diffusivity=f.diffusivity,
+                noise=ColouredNoise(gain=f.noise_gain, damping=f.noise_damping, bandwidth=f.noise_bandwidth),
+                substeps=f.substeps,
+            )
+            flow.check_time_step(scenario.dt)
+        except ValueError as e:
+            raise ConfigError(f"'flow' in scenario '{scenario.name}': {e}") from e
+    params = FilamentParams(
+        release_rate=p.release_rate,
+        max_age=p.max_age,
+        initial_size=p.initial_size,
+        growth_rate=p.growth_rate,
+        dispersion=p.dispersion,
+        amount=p.amount,
+    )
+    model = FilamentPlume(flow, params, region, spin_up=p.spin_up)
+    model.releases_per_step(scenario.dt)  # validates release_rate * dt
+    return model
