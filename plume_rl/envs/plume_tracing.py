@@ -64,7 +64,7 @@ class PlumeTracingEnv(EnvBase):
     Spinning up a plume takes ``spin_up / dt`` physics steps. So that a partial reset does not stall the batch, the
     env simulates ``spare_plumes`` extra plumes alongside the active ones, in the same batched step; a reset plume is
     replaced by a spare that has run for at least ``spin_up`` seconds, and that spare's row starts a fresh plume. If
-    no spare is ready, the plume is spun up on the spot (correct, only slower).
+    no spare is ready, the plume is spun up on the spot (correct, only slower) and the pool grows.
 
     Args:
         scenario: A :class:`Scenario`, a built-in name or a YAML path.
@@ -73,7 +73,7 @@ class PlumeTracingEnv(EnvBase):
         device: Torch device.
         seed: Seed of the env's generator; ``None`` draws one from torch's default generator.
         spare_plumes: Plumes simulated ahead for partial resets; default ``P`` when ``K == 1`` and the plume
-            needs a spin-up, else 0.
+            needs a spin-up, else 0. The pool grows (up to ``4 P``) when resets outpace it.
     """
 
     batch_locked = True
@@ -103,6 +103,7 @@ class PlumeTracingEnv(EnvBase):
         if spare_plumes < 0:
             raise ValueError(f"spare_plumes must be >= 0, got {spare_plumes}")
         self.spare_plumes = spare_plumes
+        self.max_spare_plumes = max(spare_plumes, 4 * num_plumes if self.model.spin_up_time > 0 else 0)
         self._spare_age = torch.zeros(spare_plumes)
         self.region = self.scenario.rect
         self.rng = torch.Generator(device=self.device)
@@ -216,7 +217,11 @@ class PlumeTracingEnv(EnvBase):
         return self._plume[: self.num_plumes]
 
     def _replace_plumes(self, idx: torch.Tensor) -> None:
-        """Gives the plumes ``idx`` new realisations, from ready spares where possible."""
+        """Gives the plumes ``idx`` new realisations, from ready spares where possible.
+
+        When too few spares are ready, the missing plumes are spun up on the spot and, up to
+        :attr:`max_spare_plumes`, as many fresh spares are added so that the pool keeps up with the reset rate.
+        """
         p, spin = self.num_plumes, self.model.spin_up_time
         ready = (self._spare_age >= spin - 1e-6).nonzero().squeeze(-1)
         m = min(idx.numel(), ready.numel())
@@ -225,8 +230,14 @@ class PlumeTracingEnv(EnvBase):
             self._plume[idx[:m]] = self._plume[spare_rows]
             self._plume[spare_rows] = self._new_plumes(m, spin_up=False)
             self._spare_age[ready[:m]] = 0.0
-        if idx.numel() > m:
-            self._plume[idx[m:]] = self._new_plumes(idx.numel() - m)
+        short = idx.numel() - m
+        if short:
+            self._plume[idx[m:]] = self._new_plumes(short)
+            grow = min(short, self.max_spare_plumes - self.spare_plumes)
+            if grow > 0:
+                self._plume = torch.cat([self._plume, self._new_plumes(grow, spin_up=False)], dim=0)
+                self._spare_age = torch.cat([self._spare_age, torch.zeros(grow)])
+                self.spare_plumes += grow
 
     def _new_plumes(self, n: int, spin_up: bool = True) -> TensorDict:
         """``n`` fresh plume realisations with sources drawn from the scenario."""

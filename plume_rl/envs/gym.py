@@ -1,0 +1,214 @@
+"""A single, NumPy-typed Gymnasium view of :class:`~plume_rl.envs.plume_tracing.PlumeTracingEnv`.
+
+``import plume_rl`` registers it (see :func:`register_gym_envs`)::
+
+    import gymnasium
+    import plume_rl
+
+    env = gymnasium.make("plume_rl/PlumeTracing-v0", scenario="steady", seed=0, max_steps=300)
+    obs, info = env.reset(seed=1)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+
+The TorchRL env is the fast, batched path; this wrapper runs one vehicle on one plume for libraries that expect the
+Gymnasium API (Stable-Baselines3, Gymnasium vector envs, ...).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from typing import Any
+
+import gymnasium
+import numpy as np
+import torch
+from gymnasium import spaces
+from tensordict import TensorDict
+
+from plume_rl.envs.factory import make_env
+from plume_rl.envs.plume_tracing import OUTCOMES, PlumeTracingEnv
+from plume_rl.envs.scenario import Scenario, load_scenario
+
+__all__ = ["ENV_ID", "PlumeTracingGymEnv", "register_gym_envs"]
+
+#: The Gymnasium id of :class:`PlumeTracingGymEnv`.
+ENV_ID = "plume_rl/PlumeTracing-v0"
+
+#: Observation keys, in the order of the observation dict.
+OBS_KEYS: tuple[str, ...] = ("position", "heading", "flow", "concentration", "detection", "time")
+
+
+class PlumeTracingGymEnv(gymnasium.Env):
+    """One AUV tracing one plume, with the Gymnasium API and NumPy data.
+
+    Wraps a :class:`PlumeTracingEnv` with a single vehicle (``num_envs=1``). Observations are a dict of ``float32``
+    arrays (the keys and meaning of the TorchRL env, without the batch dimension):
+
+    =================  =====  ==========================================================================
+    key                shape  bounds
+    =================  =====  ==========================================================================
+    ``position``       (2,)   the region grown by one step (a vehicle that leaves it ends the episode)
+    ``heading``        (1,)   ``[-π, π]``
+    ``flow``           (2,)   unbounded
+    ``concentration``  (1,)   ``[0, ∞)``
+    ``detection``      (1,)   ``[0, 1]`` (0.0 or 1.0)
+    ``time``           (1,)   ``[0, max_steps · dt]``
+    =================  =====  ==========================================================================
+
+    The action is the heading, ``Box(-π, π, (1,), float32)``. ``info`` holds ``source`` (the source position, ground
+    truth for evaluation, not for policies) and ``outcome``, one of :data:`OUTCOMES` (``"running"`` until the episode
+    ends, then ``"found"``, ``"lost"``, ``"out"`` or ``"timeout"``).
+
+    The env truncates itself after the scenario's ``max_steps`` (outcome ``timeout``); ``spec.max_episode_steps``
+    reports that number, and :func:`register_gym_envs` registers no ``TimeLimit``. Change the limit with the scenario
+    override ``max_steps=...`` rather than ``gymnasium.make(..., max_episode_steps=...)``.
+
+    Seeding: ``reset(seed=s)`` rebuilds the TorchRL env seeded with ``s`` (so the plume is drawn afresh and the
+    episode depends only on ``s``); ``reset()`` continues the current random stream and hands over the spare plume
+    that was simulated during the previous episode, so it is fast. ``seed`` here only seeds the first episode when
+    the first ``reset`` is given no seed.
+
+    Args:
+        scenario: A built-in scenario name, a YAML path or a :class:`Scenario`.
+        seed: Seed of the TorchRL env's generator until the first seeded ``reset``; ``None`` draws one.
+        render_mode: Only ``None`` (rendering lives in :mod:`plume_rl.viz`-style tools, not here).
+        device: Torch device of the underlying env.
+        **overrides: Scenario values to replace, e.g. ``max_steps=200`` or ``flow={"speed": 0.5}``.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(
+        self,
+        scenario: str | os.PathLike | Scenario = "paper",
+        *,
+        seed: int | None = None,
+        render_mode: str | None = None,
+        device: str = "cpu",
+        **overrides: Any,
+    ) -> None:
+        if render_mode is not None:
+            raise ValueError(f"PlumeTracingGymEnv supports render_mode=None only, got {render_mode!r}")
+        self.render_mode = None
+        self.scenario = load_scenario(scenario, **overrides)
+        if self.scenario.vehicles_per_plume != 1:
+            self.scenario = load_scenario(self.scenario, vehicles_per_plume=1)
+        self._device = device
+        self._spec: Any = None
+        self.env: PlumeTracingEnv = self._build(seed)
+        self.max_episode_steps: int = self.scenario.max_steps
+        self.observation_space = _observation_space(self.scenario)
+        self.action_space = spaces.Box(-np.pi, np.pi, shape=(1,), dtype=np.float32)
+        self._done = True
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Starts an episode; ``seed`` redraws everything from that seed (see the class docstring)."""
+        super().reset(seed=seed)
+        if options:
+            raise ValueError(f"PlumeTracingGymEnv.reset takes no options, got {sorted(options)}")
+        if seed is not None:
+            # A fresh TorchRL env: its generator is seeded (``set_seed``) and it holds no plume or spare yet, so the
+            # episode depends on ``seed`` alone (reusing the old env would hand over a spare drawn before the seed).
+            self.env = self._build(seed)
+        td = self.env.reset()
+        self._done = False
+        return self._obs(td), self._info(td)
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """Holds the heading ``action`` (rad) for one step."""
+        a = np.asarray(action, dtype=np.float32)
+        if a.size != 1:
+            raise ValueError(f"the action is one heading (shape (1,)), got shape {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"the action must be finite, got {a.reshape(-1)[0]!r}")
+        act = torch.as_tensor(a.reshape(1, 1).copy(), device=self.env.device)
+        td = self.env.step(TensorDict({"action": act}, batch_size=self.env.batch_size, device=self.env.device))
+        nxt = td["next"]
+        terminated = bool(nxt["terminated"].item())
+        truncated = bool(nxt["truncated"].item())
+        self._done = terminated or truncated
+        return self._obs(nxt), float(nxt["reward"].item()), terminated, truncated, self._info(nxt)
+
+    def render(self) -> None:
+        """No rendering (``render_mode`` is always ``None``)."""
+        return None
+
+    def close(self) -> None:
+        """Nothing to release; safe to call more than once."""
+
+    # ------------------------------------------------------------------ spec: report the env's own time limit
+    @property
+    def spec(self) -> Any:
+        """The :class:`~gymnasium.envs.registration.EnvSpec`, with ``max_episode_steps`` = the scenario's."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, value: Any) -> None:
+        if value is not None and value.max_episode_steps is None:
+            value = dataclasses.replace(value, max_episode_steps=self.scenario.max_steps)
+        self._spec = value
+
+    # ------------------------------------------------------------------ helpers
+    def _build(self, seed: int | None) -> PlumeTracingEnv:
+        env = make_env(self.scenario, 1, seed=seed, device=self._device)
+        assert isinstance(env, PlumeTracingEnv)
+        return env
+
+    @staticmethod
+    def _obs(td: TensorDict) -> dict[str, np.ndarray]:
+        return {k: _to_numpy(td[k][0]) for k in OBS_KEYS}
+
+    @staticmethod
+    def _info(td: TensorDict) -> dict[str, Any]:
+        return {
+            "source": _to_numpy(td["truth", "source"][0]),
+            "outcome": OUTCOMES[int(td["outcome"].item())],
+        }
+
+
+def _to_numpy(t: torch.Tensor) -> np.ndarray:
+    """A float32 copy (never a view of env memory, so callers may keep or modify it)."""
+    return t.detach().to("cpu", torch.float32).numpy().copy()
+
+
+def _observation_space(sc: Scenario) -> spaces.Dict:
+    """Observation bounds: those of the TorchRL specs, made finite where the dynamics bound them."""
+    r = sc.rect
+    # After a step the vehicle is at most one step outside the region, and then the episode ends ("out"); starts
+    # are clipped into the region less ``start.margin``. The slack covers float32 rounding.
+    reach = sc.vehicle_speed * sc.dt * 1.001 + max(0.0, -sc.start.margin) + 1e-3
+    pos_lo = np.array([r.x_min - reach, r.y_min - reach], dtype=np.float32)
+    pos_hi = np.array([r.x_max + reach, r.y_max + reach], dtype=np.float32)
+    t_max = sc.max_steps * sc.dt * (1 + 1e-5) + 1e-3
+    f32 = np.float32
+    return spaces.Dict(
+        {
+            "position": spaces.Box(pos_lo, pos_hi, shape=(2,), dtype=f32),
+            "heading": spaces.Box(-math.pi, math.pi, shape=(1,), dtype=f32),
+            "flow": spaces.Box(-np.inf, np.inf, shape=(2,), dtype=f32),
+            "concentration": spaces.Box(0.0, np.inf, shape=(1,), dtype=f32),
+            "detection": spaces.Box(0.0, 1.0, shape=(1,), dtype=f32),
+            "time": spaces.Box(0.0, t_max, shape=(1,), dtype=f32),
+        }
+    )
+
+
+def register_gym_envs() -> None:
+    """Registers ``plume_rl/PlumeTracing-v0`` with Gymnasium; calling it again does nothing.
+
+    No ``max_episode_steps`` is registered: the env truncates itself after the scenario's ``max_steps`` and reports
+    that number in ``env.spec.max_episode_steps``, so ``gymnasium.make`` adds no ``TimeLimit`` that could disagree.
+    """
+    if ENV_ID in gymnasium.registry:
+        return
+    gymnasium.register(
+        id=ENV_ID,
+        entry_point=f"{__name__}:PlumeTracingGymEnv",
+        kwargs={"scenario": "paper"},
+        max_episode_steps=None,
+        nondeterministic=False,
+    )

@@ -1,0 +1,49 @@
+"""Reactive baseline policies, written as TensorDict modules so ``env.rollout(policy=...)`` takes them as they are."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+__all__ = ["RandomHeadingPolicy", "UpflowPolicy"]
+
+
+class UpflowPolicy(TensorDictModuleBase):
+    """Heads straight against the local flow (the "navigate upflow" prior of the paper's Section VI-D).
+
+    Reads ``flow`` ``(B, 2)`` and writes ``action`` ``(B, 1)``, the heading ``atan2(-u_y, -u_x)`` (rad).
+    """
+
+    in_keys = ["flow"]
+    out_keys = ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Writes the upflow heading."""
+        flow = tensordict.get("flow")
+        tensordict.set("action", torch.atan2(-flow[..., 1:2], -flow[..., 0:1]))
+        return tensordict
+
+
+class RandomHeadingPolicy(TensorDictModuleBase):
+    """A uniformly random heading every step, from its own generator.
+
+    Args:
+        seed: Seed of the policy's generator.
+    """
+
+    in_keys = ["flow"]
+    out_keys = ["action"]
+
+    def __init__(self, seed: int = 0) -> None:
+        super().__init__()
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Writes a random heading in ``[-π, π)``."""
+        flow = tensordict.get("flow")
+        u = torch.rand(flow.shape[:-1] + (1,), generator=self.generator).to(flow.device)
+        tensordict.set("action", (2 * u - 1) * math.pi)
+        return tensordict

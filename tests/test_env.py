@@ -1,0 +1,222 @@
+"""The env contract: specs, partial resets, determinism, batch independence, outcomes and rewards."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+import plume_rl
+from plume_rl.policies import RandomHeadingPolicy, UpflowPolicy
+from plume_rl.transforms import standard_transforms
+
+# A deterministic, cheap plume: uniform flow along +x, no filament noise, no flow noise.
+STILL = dict(
+    flow={"kind": "uniform", "speed": 1.0, "direction_deg": [0.0, 0.0]},
+    plume={"dispersion": 0.0, "spin_up": 40.0, "max_age": 60.0},
+)
+
+
+def fixed(source=(50.0, 50.0), downstream=10.0, crosswind=0.0, **kw):
+    """Overrides that pin the source and the start (start = source + (downstream, crosswind) in uniform +x flow)."""
+    over = dict(STILL)
+    over["source"] = {"x": [source[0], source[0]], "y": [source[1], source[1]]}
+    over["start"] = {"downstream": [downstream, downstream], "crosswind": [crosswind, crosswind], "margin": 0.0}
+    over.update(kw)
+    return over
+
+
+def act(env, heading: float) -> TensorDict:
+    return TensorDict({"action": torch.full((env.batch_size[0], 1), heading)}, batch_size=env.batch_size)
+
+
+@pytest.mark.parametrize("k", [1, 2], ids=["K1", "K2"])
+@pytest.mark.parametrize("scenario", ["paper", "steady", "meander"])
+def test_check_env_specs_base(scenario, k):
+    env = plume_rl.make_env(scenario, 4, seed=0, vehicles_per_plume=k, plume={"spin_up": 20.0})
+    check_env_specs(env, seed=0)
+
+
+@pytest.mark.parametrize(
+    "kw", [dict(), dict(history=3), dict(normalize=False), dict(history=1, window=2)], ids=["std", "hist3", "raw", "h1w2"]
+)
+def test_check_env_specs_transforms(kw):
+    env = standard_transforms(plume_rl.make_env("paper", 4, seed=0, plume={"spin_up": 20.0}), **kw)
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    assert td["observation"].shape == (4, 9)
+    if kw.get("history"):
+        assert td["history"].shape == (4, kw["history"] * 10)
+        assert (td["history"] == 0).all()
+
+
+def test_make_env_transforms_flag_and_errors():
+    env = plume_rl.make_env("steady", 2, seed=0, transforms=True, plume={"spin_up": 10.0})
+    assert "observation" in env.reset().keys()
+    with pytest.raises(ValueError, match="multiple of vehicles_per_plume"):
+        plume_rl.make_env("paper", 3, vehicles_per_plume=2)
+
+
+def test_terminated_is_not_truncated_and_outcomes_are_valid():
+    env = plume_rl.make_env("paper", 8, seed=1, max_steps=40, plume={"spin_up": 30.0})
+    ro = env.rollout(100, RandomHeadingPolicy(seed=0), break_when_any_done=False)
+    term, trunc = ro["next", "terminated"], ro["next", "truncated"]
+    assert not (term & trunc).any()
+    assert (ro["next", "done"] == (term | trunc)).all()
+    outcome = ro["next", "outcome"]
+    assert ((outcome > 0) == ro["next", "done"]).all()
+    assert (outcome[trunc] == 4).all()
+    assert trunc.any()  # some random walks reach the 40-step limit
+    assert set(outcome[term].tolist()) <= {1, 2, 3}
+
+
+def test_found_gives_bonus_and_terminates():
+    env = plume_rl.make_env("steady", 2, seed=0, **fixed(downstream=1.0))
+    td = env.reset()
+    assert torch.allclose(td["position"], torch.tensor([[51.0, 50.0]] * 2))
+    assert torch.allclose(td["truth", "source"], torch.tensor([[50.0, 50.0]] * 2))
+    out = env.step(td.update(act(env, math.pi)))["next"]
+    assert out["reward"].flatten().tolist() == [100.0, 100.0]
+    assert out["terminated"].all() and not out["truncated"].any()
+    assert out["outcome"].flatten().tolist() == [1, 1]
+
+
+def test_found_when_passing_through_the_source_within_a_step():
+    # 1.5 m/s vehicle passes within 0.5 m of the source between two samples 1.5 m apart, never ending a step inside
+    # a 0.6 m radius: the segment test still finds it.
+    env = plume_rl.make_env("steady", 1, seed=0, vehicle_speed=1.5, success_radius=0.6, **fixed(downstream=0.75))
+    td = env.reset()
+    out = env.step(td.update(act(env, math.pi)))["next"]
+    assert out["outcome"].item() == 1
+
+
+def test_leaving_the_region_is_out():
+    env = plume_rl.make_env("steady", 1, seed=0, **fixed(source=(90.0, 50.0), downstream=8.0))
+    td = env.reset()
+    rewards = []
+    for _ in range(3):
+        td = env.step(td.update(act(env, 0.0)))
+        rewards.append(td["next", "reward"].item())
+        td = td["next"]
+    assert rewards[-1] == -100.0 and td["outcome"].item() == 3 and td["terminated"].item()
+    assert all(r in (0.0, 1.0) for r in rewards[:-1])
+
+
+def test_lost_after_timeout_without_detection():
+    # Start 30 m crosswind of a straight plume and drive along it: never a detection, lost after 3 s.
+    env = plume_rl.make_env("steady", 1, seed=0, lost_after=3.0, **fixed(downstream=20.0, crosswind=30.0))
+    td = env.reset()
+    assert td["detection"].item() == 0.0
+    seen = []
+    for _ in range(3):
+        td = env.step(td.update(act(env, math.pi)))
+        seen.append((td["next", "reward"].item(), td["next", "outcome"].item()))
+        td = td["next"]
+    assert seen == [(0.0, 0), (0.0, 0), (-100.0, 2)]
+
+
+def test_detection_reward_on_the_plume_and_timeout_truncation():
+    env = plume_rl.make_env("steady", 1, seed=0, max_steps=5, lost_after=100.0, **fixed(downstream=30.0))
+    td = env.reset()
+    assert td["detection"].item() == 1.0  # on the centre line of a straight plume
+    rewards, flags = [], []
+    for _ in range(5):
+        td = env.step(td.update(act(env, math.pi / 2 * 0.0 + math.pi)))  # upflow along the centre line
+        rewards.append(td["next", "reward"].item())
+        flags.append((td["next", "terminated"].item(), td["next", "truncated"].item()))
+        td = td["next"]
+    assert rewards == [1.0] * 5
+    assert flags[:4] == [(False, False)] * 4 and flags[4] == (False, True)
+    assert td["outcome"].item() == 4
+
+
+def test_same_seed_same_rollout():
+    def run(seed):
+        env = standard_transforms(plume_rl.make_env("paper", 4, seed=seed, plume={"spin_up": 30.0}))
+        return env.rollout(60, RandomHeadingPolicy(seed=3), break_when_any_done=False)
+
+    a, b, c = run(7), run(7), run(8)
+    for key in [("next", "observation"), ("next", "position"), ("next", "reward"), ("next", "concentration")]:
+        assert torch.equal(a[key], b[key]), key
+    assert not torch.equal(a["next", "position"], c["next", "position"])
+
+
+def test_batch_row_equals_the_same_episode_run_alone():
+    # Three different plumes and starts in one batch; each row is then rerun alone with its source and start pinned.
+    # The physics is deterministic here (no random walk, uniform flow), so the readings must agree exactly.
+    over = dict(STILL, lost_after=500.0)
+    env = plume_rl.make_env("steady", 3, seed=5, spare_plumes=0, **over)
+    td = env.reset()
+    src, start = td["truth", "source"].clone(), td["position"].clone()
+    ro = env.rollout(30, UpflowPolicy(), tensordict=td, auto_reset=False, break_when_any_done=False)
+    for i in range(3):
+        d = (start[i] - src[i]).tolist()
+        alone = plume_rl.make_env(
+            "steady", 1, seed=123, spare_plumes=0, **fixed(source=tuple(src[i].tolist()), downstream=d[0], crosswind=d[1], lost_after=500.0)
+        )
+        r1 = alone.rollout(30, UpflowPolicy(), break_when_any_done=False)
+        steps = r1.shape[-1]
+        torch.testing.assert_close(r1["next", "position"][0], ro["next", "position"][i, :steps])
+        torch.testing.assert_close(r1["next", "concentration"][0], ro["next", "concentration"][i, :steps])
+        torch.testing.assert_close(r1["next", "reward"][0], ro["next", "reward"][i, :steps])
+
+
+def test_partial_reset_touches_only_the_masked_rows():
+    env = standard_transforms(plume_rl.make_env("paper", 4, seed=0, lost_after=500.0, plume={"spin_up": 30.0}))
+    td = env.reset()
+    for _ in range(5):
+        td = env.step(td.update(act(env, 0.3)))["next"]
+    before = td.clone()
+    mask = torch.tensor([True, False, True, False]).unsqueeze(-1)
+    # TorchRL merges the reset rows into the tensordict it is given, so pass the current one
+    out = env.reset(before.clone().set("_reset", mask))
+    keep = ~mask.squeeze(-1)
+    for key in ["position", "time", "time_since_detection", "course", "episode_reward"]:
+        assert torch.equal(out[key][keep], before[key][keep]), key
+    assert (out["time"][mask.squeeze(-1)] == 0).all()
+    assert (out["time_since_detection"][mask.squeeze(-1)] == 0).all()
+    assert (out["episode_reward"][mask.squeeze(-1)] == 0).all()
+    assert not torch.equal(out["position"][0], before["position"][0])
+
+
+def test_partial_resets_during_rollout_redraw_plumes():
+    env = plume_rl.make_env("paper", 4, seed=0, max_steps=15, plume={"spin_up": 20.0})
+    ro = env.rollout(50, UpflowPolicy(), break_when_any_done=False)
+    # every row finished several episodes; each new episode restarts the clock and may move the source
+    t = ro["time"].squeeze(-1)
+    assert (t == 0).sum() >= 4 * 3
+    src = ro["truth", "source"]
+    assert (src[:, 1:] != src[:, :-1]).any(-1).sum() >= 4
+
+
+def test_shared_plume_vehicles_see_the_same_plume():
+    env = plume_rl.make_env("steady", 4, seed=0, vehicles_per_plume=2, **STILL)
+    td = env.reset()
+    src = td["truth", "source"]
+    assert torch.equal(src[0], src[1]) and torch.equal(src[2], src[3])
+    assert not torch.equal(src[0], src[2])
+    # a partial reset of one vehicle keeps its plume
+    out = env.reset(td.clone().set("_reset", torch.tensor([[True], [False], [False], [False]])))
+    assert torch.equal(out["truth", "source"][0], src[0])
+
+
+def test_spare_plumes_pool_serves_resets():
+    env = plume_rl.make_env("paper", 2, seed=0, max_steps=10, spare_plumes=2, plume={"spin_up": 5.0})
+    env.rollout(40, UpflowPolicy(), break_when_any_done=False)
+    assert env.spare_plumes >= 2
+    assert env.plume_state.batch_size[0] == 2
+
+
+def test_public_field_queries():
+    env = plume_rl.make_env("steady", 2, seed=0, **fixed(downstream=20.0))
+    env.reset()
+    xs = torch.linspace(0, 100, 11)
+    pts = torch.stack(torch.meshgrid(xs, xs, indexing="xy"), -1).reshape(1, -1, 2).expand(2, -1, -1)
+    c = env.concentration_at(pts)
+    u = env.flow_at(pts)
+    assert c.shape == (2, 121) and u.shape == (2, 121, 2)
+    assert torch.allclose(u, torch.tensor([1.0, 0.0]).expand_as(u))
+    assert c.max() > 0 and (c >= 0).all()
