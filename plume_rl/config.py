@@ -30,7 +30,7 @@ def _where(path: str, source: str | None) -> str:
     return f"'{path}'" + (f" in {source}" if source else "")
 
 
-def _coerce(value: Any, tp: Any, path: str, source: str | None) -> Any:
+def _coerce(value: Any, tp: Any, path: str, source: str | None) -> Any:  # noqa: C901 (one branch per type)
     origin = get_origin(tp)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):

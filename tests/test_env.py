@@ -24,7 +24,11 @@ def fixed(source=(50.0, 50.0), downstream=10.0, crosswind=0.0, **kw):
     """Overrides that pin the source and the start (start = source + (downstream, crosswind) in uniform +x flow)."""
     over = dict(STILL)
     over["source"] = {"x": [source[0], source[0]], "y": [source[1], source[1]]}
-    over["start"] = {"downstream": [downstream, downstream], "crosswind": [crosswind, crosswind], "margin": 0.0}
+    over["start"] = {
+        "downstream": [downstream, downstream],
+        "crosswind": [crosswind, crosswind],
+        "margin": 0.0,
+    }
     over.update(kw)
     return over
 
@@ -41,7 +45,9 @@ def test_check_env_specs_base(scenario, k):
 
 
 @pytest.mark.parametrize(
-    "kw", [dict(), dict(history=3), dict(normalize=False), dict(history=1, window=2)], ids=["std", "hist3", "raw", "h1w2"]
+    "kw",
+    [dict(), dict(history=3), dict(normalize=False), dict(history=1, window=2)],
+    ids=["std", "hist3", "raw", "h1w2"],
 )
 def test_check_env_specs_transforms(kw):
     env = standard_transforms(plume_rl.make_env("paper", 4, seed=0, plume={"spin_up": 20.0}), **kw)
@@ -155,7 +161,11 @@ def test_batch_row_equals_the_same_episode_run_alone():
     for i in range(3):
         d = (start[i] - src[i]).tolist()
         alone = plume_rl.make_env(
-            "steady", 1, seed=123, spare_plumes=0, **fixed(source=tuple(src[i].tolist()), downstream=d[0], crosswind=d[1], lost_after=500.0)
+            "steady",
+            1,
+            seed=123,
+            spare_plumes=0,
+            **fixed(source=tuple(src[i].tolist()), downstream=d[0], crosswind=d[1], lost_after=500.0),
         )
         r1 = alone.rollout(30, UpflowPolicy(), break_when_any_done=False)
         steps = r1.shape[-1]

@@ -45,7 +45,12 @@ def make_env(
     if num_envs < 1 or num_envs % k:
         raise ValueError(f"num_envs={num_envs} must be a positive multiple of vehicles_per_plume={k}")
     env = PlumeTracingEnv(
-        sc, num_plumes=num_envs // k, vehicles_per_plume=k, device=device, seed=seed, spare_plumes=spare_plumes
+        sc,
+        num_plumes=num_envs // k,
+        vehicles_per_plume=k,
+        device=device,
+        seed=seed,
+        spare_plumes=spare_plumes,
     )
     if transforms:
         from plume_rl.transforms import standard_transforms

@@ -307,14 +307,17 @@ def build_plume_model(scenario: Scenario, device: str = "cpu") -> PlumeModel:
             flow.check_time_step(scenario.dt)
         except ValueError as e:
             raise ConfigError(f"'flow' in scenario '{scenario.name}': {e}") from e
-    params = FilamentParams(
-        release_rate=p.release_rate,
-        max_age=p.max_age,
-        initial_size=p.initial_size,
-        growth_rate=p.growth_rate,
-        dispersion=p.dispersion,
-        amount=p.amount,
-    )
-    model = FilamentPlume(flow, params, region, spin_up=p.spin_up)
-    model.releases_per_step(scenario.dt)  # validates release_rate * dt
+    try:
+        params = FilamentParams(
+            release_rate=p.release_rate,
+            max_age=p.max_age,
+            initial_size=p.initial_size,
+            growth_rate=p.growth_rate,
+            dispersion=p.dispersion,
+            amount=p.amount,
+        )
+        model = FilamentPlume(flow, params, region, spin_up=p.spin_up)
+        model.releases_per_step(scenario.dt)
+    except ValueError as e:
+        raise ConfigError(f"'plume' in scenario '{scenario.name}': {e}") from e
     return model

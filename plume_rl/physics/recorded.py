@@ -104,7 +104,9 @@ def load_recording(path: str | os.PathLike) -> Recording:
     for k in _FIELDS:
         a = data[k]
         if a.ndim != 3 or a.shape != shape or not np.issubdtype(a.dtype, np.floating):
-            raise ValueError(f"{path}: key '{k}' must be a float array of shape (T, ny, nx) = {shape}, got {a.dtype} {a.shape}")
+            raise ValueError(
+                f"{path}: key '{k}' must be a float array of shape (T, ny, nx) = {shape}, got {a.dtype} {a.shape}"
+            )
         if not np.all(np.isfinite(a)):
             raise ValueError(f"{path}: key '{k}' contains NaN or inf")
     if shape[0] < 2 or shape[1] < 2 or shape[2] < 2:

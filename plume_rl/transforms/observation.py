@@ -121,7 +121,12 @@ class PlumeFeatures(Transform):
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         """Adds the four feature entries."""
         batch, dev = observation_spec.shape, observation_spec.device
-        for key, width in (("course", 2), ("time_since_detection", 1), ("last_action", 2), ("log_concentration", 1)):
+        for key, width in (
+            ("course", 2),
+            ("time_since_detection", 1),
+            ("last_action", 2),
+            ("log_concentration", 1),
+        ):
             observation_spec[key] = Unbounded(shape=(*batch, width), dtype=torch.float32, device=dev)
         return observation_spec
 
@@ -232,11 +237,8 @@ def standard_transforms(
     ]
     if normalize:
         scale = feature_scales(sc.flow.speed, sc.lost_after).to(env.device)
-        transforms.append(
-            ObservationNorm(loc=torch.zeros_like(scale), scale=1.0 / scale, in_keys=["observation"])
-        )
+        transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=1.0 / scale, in_keys=["observation"]))
     if history:
         transforms.append(ObservationActionHistory(history))
     transforms += [InitTracker(), RewardSum()]
     return TransformedEnv(env, Compose(*transforms))
-
