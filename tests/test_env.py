@@ -230,3 +230,13 @@ def test_public_field_queries():
     assert c.shape == (2, 121) and u.shape == (2, 121, 2)
     assert torch.allclose(u, torch.tensor([1.0, 0.0]).expand_as(u))
     assert c.max() > 0 and (c >= 0).all()
+
+
+def test_set_seed_then_reset_repeats_the_episode():
+    env = plume_rl.make_env("paper", 2, seed=0, plume={"spin_up": 20.0})
+    env.set_seed(11)
+    a = env.rollout(20, UpflowPolicy(), break_when_any_done=False)
+    env.set_seed(11)
+    b = env.rollout(20, UpflowPolicy(), break_when_any_done=False)
+    assert torch.equal(a["next", "position"], b["next", "position"])
+    torch.testing.assert_close(a["next", "concentration"], b["next", "concentration"])

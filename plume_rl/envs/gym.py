@@ -64,20 +64,22 @@ class PlumeTracingGymEnv(gymnasium.Env):
     reports that number, and :func:`register_gym_envs` registers no ``TimeLimit``. Change the limit with the scenario
     override ``max_steps=...`` rather than ``gymnasium.make(..., max_episode_steps=...)``.
 
-    Seeding: ``reset(seed=s)`` rebuilds the TorchRL env seeded with ``s`` (so the plume is drawn afresh and the
-    episode depends only on ``s``); ``reset()`` continues the current random stream and hands over the spare plume
-    that was simulated during the previous episode, so it is fast. ``seed`` here only seeds the first episode when
-    the first ``reset`` is given no seed.
+    Seeding: ``reset(seed=s)`` replaces :attr:`torchrl_env` by a fresh one seeded with ``s`` (so the plume is drawn
+    afresh and the episode depends only on ``s``; the old env would hand over a spare plume drawn before the seed);
+    ``reset()`` continues the current random stream and takes the spare plume simulated during the previous episode,
+    so it is fast. The constructor's ``seed`` only matters while no ``reset`` has been given a seed.
 
     Args:
         scenario: A built-in scenario name, a YAML path or a :class:`Scenario`.
         seed: Seed of the TorchRL env's generator until the first seeded ``reset``; ``None`` draws one.
-        render_mode: Only ``None`` (rendering lives in :mod:`plume_rl.viz`-style tools, not here).
+        render_mode: Only ``None`` (rendering lives elsewhere in the package).
         device: Torch device of the underlying env.
         **overrides: Scenario values to replace, e.g. ``max_steps=200`` or ``flow={"speed": 0.5}``.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
+    #: The wrapped single-vehicle TorchRL env (replaced on every seeded ``reset``).
+    torchrl_env: PlumeTracingEnv
 
     def __init__(
         self,
@@ -96,11 +98,10 @@ class PlumeTracingGymEnv(gymnasium.Env):
             self.scenario = load_scenario(self.scenario, vehicles_per_plume=1)
         self._device = device
         self._spec: Any = None
-        self.env: PlumeTracingEnv = self._build(seed)
+        self.torchrl_env = self._build(seed)
         self.max_episode_steps: int = self.scenario.max_steps
         self.observation_space = _observation_space(self.scenario)
         self.action_space = spaces.Box(-np.pi, np.pi, shape=(1,), dtype=np.float32)
-        self._done = True
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(
@@ -111,11 +112,11 @@ class PlumeTracingGymEnv(gymnasium.Env):
         if options:
             raise ValueError(f"PlumeTracingGymEnv.reset takes no options, got {sorted(options)}")
         if seed is not None:
-            # A fresh TorchRL env: its generator is seeded (``set_seed``) and it holds no plume or spare yet, so the
-            # episode depends on ``seed`` alone (reusing the old env would hand over a spare drawn before the seed).
-            self.env = self._build(seed)
-        td = self.env.reset()
-        self._done = False
+            # A fresh TorchRL env: its generator is seeded and it holds no plume or spare yet, so the episode
+            # depends on ``seed`` alone. (``set_seed`` on the old env would not do: its next reset hands over the
+            # spare plume drawn before the seed, and the filament ring pointer it keeps changes summation order.)
+            self.torchrl_env = self._build(seed)
+        td = self.torchrl_env.reset()
         return self._obs(td), self._info(td)
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
@@ -125,12 +126,13 @@ class PlumeTracingGymEnv(gymnasium.Env):
             raise ValueError(f"the action is one heading (shape (1,)), got shape {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"the action must be finite, got {a.reshape(-1)[0]!r}")
-        act = torch.as_tensor(a.reshape(1, 1).copy(), device=self.env.device)
-        td = self.env.step(TensorDict({"action": act}, batch_size=self.env.batch_size, device=self.env.device))
+        act = torch.as_tensor(a.reshape(1, 1).copy(), device=self.torchrl_env.device)
+        td = self.torchrl_env.step(
+            TensorDict({"action": act}, batch_size=self.torchrl_env.batch_size, device=self.torchrl_env.device)
+        )
         nxt = td["next"]
         terminated = bool(nxt["terminated"].item())
         truncated = bool(nxt["truncated"].item())
-        self._done = terminated or truncated
         return self._obs(nxt), float(nxt["reward"].item()), terminated, truncated, self._info(nxt)
 
     def render(self) -> None:

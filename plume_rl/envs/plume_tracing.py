@@ -208,7 +208,11 @@ class PlumeTracingEnv(EnvBase):
         )
 
     def _set_seed(self, seed: int | None) -> None:
+        # A new seed starts everything afresh (spares included), so that set_seed(s); reset() repeats an episode.
         self.rng.manual_seed(torch.seed() if seed is None else seed)
+        self._plume = None
+        if hasattr(self.model, "_ptr"):
+            self.model._ptr = 0
 
     # ------------------------------------------------------------------ helpers
     @property

@@ -22,6 +22,7 @@ Each episode starts at a time drawn uniformly from the part of the record that l
 from __future__ import annotations
 
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -72,8 +73,16 @@ class Recording:
         return (self.c.shape[0] - 1) * self.dt
 
 
+def _numbers(data: dict[str, np.ndarray], key: str) -> np.ndarray:
+    """``data[key]`` as float64, or an all-NaN array if it does not hold numbers (the caller names file and key)."""
+    try:
+        return np.asarray(data[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        return np.full(np.shape(data[key]), np.nan)
+
+
 def _pair(data: dict[str, np.ndarray], key: str, path: Path) -> tuple[float, float]:
-    arr = np.asarray(data[key], dtype=np.float64)
+    arr = _numbers(data, key)
     if arr.shape != (2,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{path}: key '{key}' must be 2 finite numbers, got shape {arr.shape}")
     return float(arr[0]), float(arr[1])
@@ -95,8 +104,19 @@ def load_recording(path: str | os.PathLike) -> Recording:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"recorded plume file not found: {path}")
-    with np.load(path, allow_pickle=False) as npz:
-        data = {k: npz[k] for k in npz.files}
+    try:
+        npz = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError) as e:
+        raise ValueError(f"{path}: not a readable .npz archive ({e})") from e
+    if not isinstance(npz, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path}: not an .npz archive of named arrays (see plume_rl.physics.recorded)")
+    data = {}
+    with npz:
+        for k in npz.files:
+            try:
+                data[k] = npz[k]
+            except (OSError, ValueError, zipfile.BadZipFile) as e:
+                raise ValueError(f"{path}: key '{k}' cannot be read ({e})") from e
     missing = [k for k in (*_FIELDS, "origin", "spacing", "dt", "source") if k not in data]
     if missing:
         raise ValueError(f"{path}: missing key(s) {missing}; see plume_rl.physics.recorded for the format")
@@ -114,8 +134,8 @@ def load_recording(path: str | os.PathLike) -> Recording:
     spacing = _pair(data, "spacing", path)
     if min(spacing) <= 0:
         raise ValueError(f"{path}: key 'spacing' must be > 0, got {spacing}")
-    dt_arr = np.asarray(data["dt"], dtype=np.float64)
-    if dt_arr.size != 1 or not float(dt_arr.reshape(())) > 0:
+    dt_arr = _numbers(data, "dt")
+    if dt_arr.size != 1 or not (np.isfinite(dt_arr).all() and float(dt_arr.reshape(())) > 0):
         raise ValueError(f"{path}: key 'dt' must be one number > 0, got {data['dt']!r}")
     return Recording(
         c=data["c"].astype(np.float32),
@@ -144,18 +164,28 @@ def save_recording(path: str | os.PathLike, recording: Recording) -> Path:
     if path.exists():
         raise FileExistsError(f"{path} exists; refusing to overwrite it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.npz")
-    np.savez_compressed(
-        tmp,
-        c=recording.c,
-        u=recording.u,
-        v=recording.v,
-        origin=np.asarray(recording.origin),
-        spacing=np.asarray(recording.spacing),
-        dt=np.asarray(recording.dt),
-        source=np.asarray(recording.source),
-    )
-    os.replace(tmp, path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+    try:
+        np.savez_compressed(
+            tmp,
+            c=recording.c,
+            u=recording.u,
+            v=recording.v,
+            origin=np.asarray(recording.origin),
+            spacing=np.asarray(recording.spacing),
+            dt=np.asarray(recording.dt),
+            source=np.asarray(recording.source),
+        )
+        try:
+            os.link(tmp, path)  # atomic and never overwrites, even if another writer got there first
+        except FileExistsError:
+            raise FileExistsError(f"{path} exists; refusing to overwrite it") from None
+        except OSError:  # a file system without hard links
+            if path.exists():
+                raise FileExistsError(f"{path} exists; refusing to overwrite it") from None
+            os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
     return path
 
 
