@@ -12,7 +12,10 @@ import yaml
 from torchrl.envs.utils import check_env_specs
 
 from plume_rl import make_env
+from plume_rl.config import ConfigError
+from plume_rl.envs.scenario import load_scenario
 from plume_rl.physics import Recording, load_recording, save_recording
+from plume_rl.policies import UpflowPolicy
 from plume_rl.record import main, record, record_plume, simulate
 
 # A short, cheap simulated plume: 'steady' with a short spin-up and a small filament ring.
@@ -294,3 +297,43 @@ def test_unreadable_files_name_the_file(tmp_path, case):
     with pytest.raises(ValueError) as err:
         load_recording(path)
     assert str(path) in str(err.value)
+
+
+def test_recorded_flow_carries_simulated_filaments_like_the_same_analytic_flow(tmp_path):
+    # A recorded uniform flow must give the same plume as UniformFlow with that velocity.
+    frames, n = 200, 6
+    u = np.full((frames, n, n), 0.8, np.float32)
+    np.savez(
+        tmp_path / "flow.npz", u=u, v=np.zeros_like(u), origin=np.zeros(2), spacing=np.full(2, 20.0), dt=np.array(1.0)
+    )
+    common = {
+        "plume": {"dispersion": 0.0, "spin_up": 40.0, "max_age": 60.0},
+        "source": {"x": [30.0, 30.0], "y": [50.0, 50.0]},
+        "start": {"downstream": [15.0, 15.0], "crosswind": [1.0, 1.0]},
+        "lost_after": 500.0,
+        "max_steps": 50,
+    }
+    (tmp_path / "rec.yaml").write_text(yaml.safe_dump({**common, "flow": {"kind": "recorded", "path": "flow.npz"}}))
+    rec = make_env(tmp_path / "rec.yaml", 2, seed=0, spare_plumes=0)
+    ana = make_env(
+        "steady",
+        2,
+        seed=0,
+        spare_plumes=0,
+        flow={"kind": "uniform", "speed": 0.8, "direction_deg": [0.0, 0.0]},
+        **common,
+    )
+    a = rec.rollout(20, UpflowPolicy(), break_when_any_done=False)
+    b = ana.rollout(20, UpflowPolicy(), break_when_any_done=False)
+    torch.testing.assert_close(a["next", "flow"], b["next", "flow"])
+    torch.testing.assert_close(a["next", "concentration"], b["next", "concentration"], rtol=1e-4, atol=1e-6)
+    assert a["next", "detection"].any()
+
+
+def test_recorded_flow_needs_a_path_and_a_flow_file(tmp_path):
+    (tmp_path / "a.yaml").write_text(yaml.safe_dump({"flow": {"kind": "recorded"}}))
+    with pytest.raises(ConfigError, match="flow.path"):
+        load_scenario(tmp_path / "a.yaml")
+    np.savez(tmp_path / "f.npz", u=np.zeros((3, 2, 2)), origin=np.zeros(2), spacing=np.ones(2), dt=np.array(1.0))
+    with pytest.raises(ValueError, match=r"f\.npz.*missing key.*'v'"):
+        load_recording(tmp_path / "f.npz", flow_only=True)

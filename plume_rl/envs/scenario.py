@@ -18,6 +18,7 @@ from plume_rl.physics import (
     FilamentParams,
     FilamentPlume,
     PlumeModel,
+    RecordedFlow,
     RecordedPlume,
     Rect,
     UniformFlow,
@@ -44,7 +45,10 @@ class FlowConfig:
     """The flow (``flow:`` section).
 
     Attributes:
-        kind: ``uniform`` (steady, the same everywhere) or ``farrell`` (Farrell et al. 2002 meandering wind).
+        kind: ``uniform`` (steady, the same everywhere), ``farrell`` (Farrell et al. 2002 meandering wind) or
+            ``recorded`` (replayed from ``path``; the simulated filaments are carried by it).
+        path: A recorded flow file (``.npz`` with ``u``, ``v``, ``origin``, ``spacing``, ``dt``; see
+            :mod:`plume_rl.physics.recorded`), relative to the scenario file. Required when ``kind: recorded``.
         speed: Mean flow speed [m/s].
         direction_deg: Range the mean direction is drawn from per plume [degrees anticlockwise from +x].
         grid: Grid nodes ``[nx, ny]`` of the Farrell model.
@@ -55,7 +59,8 @@ class FlowConfig:
         substeps: Explicit sub-steps of the Farrell model per env step.
     """
 
-    kind: Literal["uniform", "farrell"] = "farrell"
+    kind: Literal["uniform", "farrell", "recorded"] = "farrell"
+    path: str | None = None
     speed: float = 1.0
     direction_deg: tuple[float, float] = (0.0, 0.0)
     grid: tuple[int, int] = (21, 21)
@@ -217,6 +222,8 @@ class Scenario:
         Rect(*self.region)
         if self.plume.model == "recorded" and not self.plume.path:
             raise ValueError("'plume.path' is required when plume.model is 'recorded'")
+        if self.flow.kind == "recorded" and not self.flow.path:
+            raise ValueError("'flow.path' is required when flow.kind is 'recorded'")
 
     @property
     def rect(self) -> Rect:
@@ -273,6 +280,12 @@ def load_scenario(scenario: str | os.PathLike | Scenario = "paper", **overrides:
     return from_dict(Scenario, data, source=source)
 
 
+def _resolve(scenario: Scenario, path: str | None) -> Path:
+    """A data path from a scenario, relative paths taken from the scenario file's folder."""
+    out = Path(path or "")
+    return out if out.is_absolute() else Path(scenario.base_dir) / out
+
+
 def build_plume_model(scenario: Scenario, device: str = "cpu") -> PlumeModel:
     """The physics backend a scenario describes.
 
@@ -285,14 +298,15 @@ def build_plume_model(scenario: Scenario, device: str = "cpu") -> PlumeModel:
     """
     region = scenario.rect
     p = scenario.plume
+    horizon = scenario.max_steps * scenario.dt
     if p.model == "recorded":
-        path = Path(p.path or "")
-        if not path.is_absolute():
-            path = Path(scenario.base_dir) / path
-        return RecordedPlume(load_recording(path), horizon=scenario.max_steps * scenario.dt, device=device)
+        return RecordedPlume(load_recording(_resolve(scenario, p.path)), horizon=horizon, device=device)
     f = scenario.flow
     if f.kind == "uniform":
         flow = UniformFlow(speed=f.speed, direction_deg=f.direction_deg)
+    elif f.kind == "recorded":
+        recording = load_recording(_resolve(scenario, f.path), flow_only=True)
+        flow = RecordedFlow(recording, horizon=horizon + p.spin_up, device=device)
     else:
         try:
             flow = FarrellFlow(

@@ -15,7 +15,7 @@ from plume_rl.physics.filaments import FilamentParams, FilamentPlume, gaussian_c
 from plume_rl.physics.flow import FarrellFlow, Flow, UniformFlow
 from plume_rl.physics.grid import Rect, bilinear
 from plume_rl.physics.noise import ColouredNoise
-from plume_rl.physics.recorded import RecordedPlume, Recording, load_recording, save_recording
+from plume_rl.physics.recorded import RecordedFlow, RecordedPlume, Recording, load_recording, save_recording
 
 __all__ = [
     "ColouredNoise",
@@ -24,6 +24,7 @@ __all__ = [
     "FilamentPlume",
     "Flow",
     "PlumeModel",
+    "RecordedFlow",
     "RecordedPlume",
     "Recording",
     "Rect",
