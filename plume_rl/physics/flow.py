@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Protocol
 
 import torch
@@ -30,7 +31,7 @@ from tensordict import TensorDict
 from plume_rl.physics.grid import Rect, bilinear
 from plume_rl.physics.noise import ColouredNoise
 
-__all__ = ["Flow", "UniformFlow", "FarrellFlow", "draw_mean_velocity"]
+__all__ = ["Flow", "UniformFlow", "FarrellFlow", "draw_mean_velocity", "farrell_substeps", "fast_tensordict", "ftcs_substep", "ftcs_substep_fused"]
 
 
 class Flow(Protocol):
@@ -77,6 +78,121 @@ def draw_mean_velocity(
     u = torch.rand(batch, generator=generator, device=device)
     theta = torch.deg2rad(lo + (hi - lo) * u)
     return speed * torch.stack([theta.cos(), theta.sin()], dim=-1)
+
+
+_CHECKED: dict[tuple[object, float], float] = {}  # (flow, dt) -> checked sub-step
+_BLEND: dict[tuple[int, int, torch.dtype, torch.device], torch.Tensor] = {}  # corner-blend weights
+
+
+def fast_tensordict(source: dict, batch_size: torch.Size, device: torch.device | None) -> TensorDict:
+    """A :class:`TensorDict` from entries already known to be consistent (skips the ~0.1 ms of checks per call)."""
+    try:
+        return TensorDict._new_unsafe(source, batch_size=batch_size, device=device)
+    except (AttributeError, TypeError):  # private API of tensordict 0.14; fall back to the checked constructor
+        return TensorDict(source, batch_size=batch_size, device=device)
+
+
+def _shift(grid: torch.Tensor, dj: int, di: int, channel: int | None = None) -> torch.Tensor:
+    """The interior ``[1:-1, 1:-1]`` of a ``(B, C, ny, nx)`` grid shifted by ``(dj, di)`` nodes, as one strided view.
+
+    With ``channel``, only that channel (kept as a size-1 dimension). One ``as_strided`` call instead of the four
+    slicing ops of ``grid[:, :, 1 + dj : ny - 1 + dj, 1 + di : nx - 1 + di]``.
+    """
+    b, c, ny, nx = grid.shape
+    if torch.compiler.is_compiling():  # slicing is free when traced, and as_strided does not trace
+        ch = slice(None) if channel is None else slice(channel, channel + 1)
+        return grid[:, ch, 1 + dj : ny - 1 + dj, 1 + di : nx - 1 + di]
+    sb, sc, sy, sx = grid.stride()
+    offset = grid.storage_offset() + (1 + dj) * sy + (1 + di) * sx
+    if channel is not None:
+        offset += channel * sc
+        c = 1
+    return grid.as_strided((b, c, ny - 2, nx - 2), (sb, sc, sy, sx), offset)
+
+
+def farrell_substeps(
+    mean: torch.Tensor,
+    noise: torch.Tensor,
+    uv: torch.Tensor,
+    xi: torch.Tensor,
+    blend: torch.Tensor,
+    *,
+    ax: float,
+    ay: float,
+    bx: float,
+    by: float,
+    h: float,
+    damp: float,
+    spring: float,
+    kick: float,
+    stencil: Callable[..., torch.Tensor] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The pure core of :meth:`FarrellFlow.step`: ``xi.shape[0]`` sub-steps of corner noise and FTCS.
+
+    Args:
+        mean: Mean flows (m/s), shape ``(B, 2)``.
+        noise: Corner-noise states ``(x, ẋ)``, shape ``(B, 2, 4, 2)``.
+        uv: Grid velocity, shape ``(B, 2, ny, nx)``.
+        xi: Unit normals driving the noise, shape ``(S, B, 2, 4)``.
+        blend: Corner-blend weights, shape ``(4, ny * nx)``.
+        ax, ay, bx, by: FTCS coefficients (see :meth:`FarrellFlow.coefficients`).
+        h, damp, spring, kick: Euler-Maruyama coefficients of the corner noise.
+        stencil: The FTCS sub-step ``stencil(uv, boundary, ax, ay, bx, by) -> uv``; default :func:`ftcs_substep`
+            (eager, in place into ``boundary``); :func:`ftcs_substep_fused` is the one to ``torch.compile``.
+
+    Returns:
+        The new ``noise`` and ``uv``.
+    """
+    b, c, ny, nx = uv.shape
+    steps = xi.shape[0]
+    # The corner noise does not depend on the grid: run its sub-steps first and blend all boundaries at once.
+    x, xd = noise.unbind(-1)
+    xs = []
+    for k in range(steps):
+        x, xd = torch.add(x, xd, alpha=h), torch.add(xd * damp, x, alpha=spring).add_(xi[k], alpha=kick)
+        xs.append(x)
+    noise = torch.stack([x, xd], dim=-1)
+    corners = torch.stack(xs).add_(mean.unsqueeze(-1))  # (S, B, 2, 4)
+    bnd = torch.matmul(corners, blend).view(steps, b, c, ny, nx)  # every sub-step's boundary blend over the grid
+    if stencil is None:
+        for k in range(steps):
+            uv = ftcs_substep(uv, bnd[k], ax, ay, bx, by)
+        return noise, uv.clone()  # not a view into the stacked boundaries (keeps the state small)
+    for k in range(steps):
+        uv = stencil(uv, bnd[k].contiguous() if k else bnd[k], ax, ay, bx, by)
+    return noise, uv
+
+
+def ftcs_substep(
+    uv: torch.Tensor, boundary: torch.Tensor, ax: float, ay: float, bx: float, by: float
+) -> torch.Tensor:
+    """One FTCS sub-step of the grid velocity, written into the interior of ``boundary`` (returned).
+
+    ``c' = c + ax (E + W - 2c) + ay (N + S - 2c) - bx u (E - W) - by v (N - S)`` on the interior nodes, the
+    boundary nodes taken from ``boundary`` (the corner blend). Eager formulation: strided views and in-place ops.
+    """
+    uv = uv.contiguous()
+    ctr, east, west = _shift(uv, 0, 0), _shift(uv, 0, 1), _shift(uv, 0, -1)
+    north, south = _shift(uv, 1, 0), _shift(uv, -1, 0)
+    inner = torch.add(ctr, torch.sub(east + west, ctr, alpha=2.0), alpha=ax)
+    inner = inner.add_(torch.sub(north + south, ctr, alpha=2.0), alpha=ay)
+    inner = inner.addcmul_(_shift(uv, 0, 0, channel=0), east - west, value=-bx)
+    inner = inner.addcmul_(_shift(uv, 0, 0, channel=1), north - south, value=-by)
+    _shift(boundary, 0, 0).copy_(inner)
+    return boundary
+
+
+def ftcs_substep_fused(
+    uv: torch.Tensor, boundary: torch.Tensor, ax: float, ay: float, bx: float, by: float
+) -> torch.Tensor:
+    """:func:`ftcs_substep` as a pure function for ``torch.compile`` (one fused loop; a new tensor, same arithmetic)."""
+    ctr = uv[:, :, 1:-1, 1:-1]
+    east, west = uv[:, :, 1:-1, 2:], uv[:, :, 1:-1, :-2]
+    north, south = uv[:, :, 2:, 1:-1], uv[:, :, :-2, 1:-1]
+    inner = ctr + ax * ((east + west) - 2.0 * ctr) + ay * ((north + south) - 2.0 * ctr)
+    inner = inner - bx * uv[:, 0:1, 1:-1, 1:-1] * (east - west) - by * uv[:, 1:2, 1:-1, 1:-1] * (north - south)
+    mid = torch.cat([boundary[:, :, 1:-1, :1], inner, boundary[:, :, 1:-1, -1:]], dim=3)
+    return torch.cat([boundary[:, :, :1], mid, boundary[:, :, -1:]], dim=2)
 
 
 @dataclass(frozen=True)
@@ -197,26 +313,70 @@ class FarrellFlow:
 
     def step(self, state: TensorDict, dt: float, *, generator: torch.Generator) -> TensorDict:
         """Advances the grid velocity by ``dt`` seconds in :attr:`substeps` explicit Euler steps."""
-        self.check_time_step(dt)
-        h = dt / self.substeps
-        nx, ny = self.shape
+        return self.step_with(state, dt, generator=generator)
+
+    def step_with(
+        self,
+        state: TensorDict,
+        dt: float,
+        *,
+        generator: torch.Generator,
+        stencil: Callable[..., torch.Tensor] | None = None,
+    ) -> TensorDict:
+        """:meth:`step` with a replaceable FTCS sub-step (e.g. :func:`ftcs_substep_fused` under ``torch.compile``).
+
+        The corner noise is drawn here, one ``(B, 2, 4)`` block per sub-step from ``generator`` (the same stream
+        :meth:`ColouredNoise.step` would draw), and handed to :func:`farrell_substeps`.
+        """
+        h = self.substep(dt)
+        mean, noise, uv = state["mean"], state["noise"], state["uv"]
+        xi = torch.empty((self.substeps, *noise.shape[:-1]), dtype=noise.dtype, device=noise.device)
+        for k in range(self.substeps):
+            xi[k].normal_(generator=generator)
+        noise, uv = farrell_substeps(mean, noise, uv, xi, self._blend_weights(uv), stencil=stencil, **self.coefficients(h))
+        return fast_tensordict({"mean": mean, "noise": noise, "uv": uv}, state.batch_size, uv.device)
+
+    def substep(self, dt: float) -> float:
+        """The sub-step ``dt / substeps`` (s), after checking it against the stability limit (cached per ``dt``)."""
+        ok = _CHECKED.get((self, dt))
+        if ok is None:
+            self.check_time_step(dt)  # raises if unstable
+            _CHECKED[(self, dt)] = ok = dt / self.substeps
+        return ok
+
+    def coefficients(self, h: float) -> dict[str, float]:
+        """Scalar coefficients of one FTCS sub-step of ``h`` seconds, and of the corner noise's Euler-Maruyama step.
+
+        The interior update is ``c' = c + ax (E + W - 2c) + ay (N + S - 2c) - bx u (E - W) - by v (N - S)`` with
+        ``ax = h Kx / (2 dx²)``, ``ay = h Ky / (2 dy²)``, ``bx = h / (2 dx)``, ``by = h / (2 dy)``: the centred
+        differences of :meth:`stable_time_step`'s scheme, regrouped so that a uniform field is reproduced exactly.
+        """
         dx, dy = self.spacing
         kx, ky = self.diffusivity
-        mean, noise, uv = state["mean"], state["noise"], state["uv"]
-        for _ in range(self.substeps):
-            noise = self.noise.step(noise, h, generator=generator)
-            c = uv[:, :, 1:-1, 1:-1]
-            u = c[:, 0:1]
-            v = c[:, 1:2]
-            ddx = (uv[:, :, 1:-1, 2:] - uv[:, :, 1:-1, :-2]) / (2 * dx)
-            ddy = (uv[:, :, 2:, 1:-1] - uv[:, :, :-2, 1:-1]) / (2 * dy)
-            d2x = (uv[:, :, 1:-1, 2:] - 2 * c + uv[:, :, 1:-1, :-2]) / dx**2
-            d2y = (uv[:, :, 2:, 1:-1] - 2 * c + uv[:, :, :-2, 1:-1]) / dy**2
-            interior = c + h * (-u * ddx - v * ddy + 0.5 * kx * d2x + 0.5 * ky * d2y)
-            boundary = self._boundary_blend(mean, noise[..., 0], nx, ny)
-            uv = boundary.clone()
-            uv[:, :, 1:-1, 1:-1] = interior
-        return TensorDict({"mean": mean, "noise": noise, "uv": uv}, batch_size=state.batch_size, device=uv.device)
+        nz = self.noise
+        w, z = nz.bandwidth, nz.damping
+        return {
+            "ax": 0.5 * kx * h / dx**2,
+            "ay": 0.5 * ky * h / dy**2,
+            "bx": h / (2 * dx),
+            "by": h / (2 * dy),
+            "h": h,
+            "damp": 1.0 - 2.0 * h * z * w,
+            "spring": -h * w**2,
+            "kick": nz.gain * w**2 * math.sqrt(h),
+        }
+
+    def _blend_weights(self, like: torch.Tensor) -> torch.Tensor:
+        """The corner-blend weights of :meth:`_boundary_blend`, shape ``(4, ny * nx)``, cached per dtype/device."""
+        nx, ny = self.shape
+        key = (nx, ny, like.dtype, like.device)
+        wts = _BLEND.get(key)
+        if wts is None:
+            t = torch.linspace(0.0, 1.0, nx, dtype=like.dtype, device=like.device)
+            s = torch.linspace(0.0, 1.0, ny, dtype=like.dtype, device=like.device).unsqueeze(-1)
+            wts = torch.stack([(1 - s) * (1 - t), (1 - s) * t, s * (1 - t), s * t]).reshape(4, ny * nx)
+            _BLEND[key] = wts
+        return wts
 
     def velocity(self, state: TensorDict, points: torch.Tensor) -> torch.Tensor:
         """Bilinear interpolation of the grid velocity at ``points``."""

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Rect", "bilinear"]
+__all__ = ["Rect", "bilinear", "cell_table", "interpolate_cells"]
 
 
 @dataclass(frozen=True)
@@ -80,17 +80,88 @@ def bilinear(
         Interpolated values, shape ``(B, P, C)``.
     """
     b, c, ny, nx = field.shape
+    if points.shape[1] * 4 >= (ny - 1) * (nx - 1):  # many points per grid: tabulate the cells once
+        return interpolate_cells(cell_table(field), points, origin, spacing, field.shape[-2:])
+    # Few points (e.g. one per vehicle): gather the four corners of each point's cell directly, with few ops.
+    lim = _limits(nx, ny, origin, spacing, points)
+    q = (points - lim[0]).div_(lim[1]).clamp_(lim[2], lim[3])  # grid coordinates, clamped to the grid
+    cell = q.floor().clamp_(max=lim[4])  # (B, P, 2) lower-left node, at most (nx - 2, ny - 2)
+    w = q.sub_(cell)  # (B, P, 2) position in the cell
+    base = torch.matmul(cell, lim[5]).long()  # (B, P) flat index of the lower-left node (exact: small integers)
+    idx = (base.unsqueeze(-1) + lim[6]).view(b, 1, -1).expand(b, c, -1)  # (B, C, 4P)
+    vals = field.reshape(b, c, ny * nx).gather(2, idx).view(b, c, -1, 4)  # corners 00, 01, 10, 11
+    ax = torch.stack([1.0 - w, w], dim=-2)  # (B, P, 2, 2): [1 - wx, 1 - wy], [wx, wy]
+    wts = (ax[..., :, None, 1] * ax[..., None, :, 0]).reshape(b, 1, -1, 4)  # (1-wy)(1-wx), (1-wy)wx, wy(1-wx), wy wx
+    return vals.mul_(wts).sum(-1).transpose(1, 2)
+
+
+_LIMITS: dict[tuple, tuple[torch.Tensor, ...]] = {}
+
+
+def _limits(
+    nx: int, ny: int, origin: tuple[float, float], spacing: tuple[float, float], points: torch.Tensor
+) -> tuple[torch.Tensor, ...]:
+    """Constant tensors of the few-points path of :func:`bilinear`, cached per grid, dtype and device."""
+    key = (nx, ny, tuple(origin), tuple(spacing), points.dtype, points.device)
+    lim = _LIMITS.get(key)
+    if lim is None:
+        t = {"dtype": points.dtype, "device": points.device}
+        lim = (
+            torch.tensor(origin, **t),
+            torch.tensor(spacing, **t),
+            torch.zeros(2, **t),
+            torch.tensor([nx - 1.0, ny - 1.0], **t),
+            torch.tensor([nx - 2.0, ny - 2.0], **t),
+            torch.tensor([1.0, float(nx)], **t),
+            torch.tensor([0, 1, nx, nx + 1], device=points.device),
+        )
+        _LIMITS[key] = lim
+    return lim
+
+
+def cell_table(field: torch.Tensor) -> torch.Tensor:
+    """Per-cell coefficients of the bilinear interpolant, shape ``(4, C, B, (ny - 1) * (nx - 1))``.
+
+    In cell ``(j, i)`` with local coordinates ``(wx, wy)`` in ``[0, 1]²`` the interpolant is
+    ``a + gx wx + (gy + gxy wx) wy`` with ``a = f00``, ``gx = f01 - f00``, ``gy = f10 - f00`` and
+    ``gxy = f11 - f10 - f01 + f00``; the four coefficients are the leading dimension.
+
+    Args:
+        field: Grid values, shape ``(B, C, ny, nx)`` with ``nx, ny >= 2``.
+    """
+    b, c, ny, nx = field.shape
+    f00, f01 = field[:, :, :-1, :-1], field[:, :, :-1, 1:]
+    f10, f11 = field[:, :, 1:, :-1], field[:, :, 1:, 1:]
+    gx = f01 - f00
+    table = torch.stack([f00, gx, f10 - f00, (f11 - f10) - gx])  # (4, B, C, ny-1, nx-1)
+    return table.transpose(1, 2).reshape(4, c, b, (ny - 1) * (nx - 1))
+
+
+def interpolate_cells(
+    table: torch.Tensor,
+    points: torch.Tensor,
+    origin: tuple[float, float],
+    spacing: tuple[float, float],
+    shape: tuple[int, int] | torch.Size,
+) -> torch.Tensor:
+    """Evaluates a :func:`cell_table` at query points ``(B, P, 2)``, shape ``(B, P, C)`` (see :func:`bilinear`).
+
+    The work per point is one gather of the cell's coefficients and three multiply-adds per channel, on
+    planar ``(C, B * P)`` arrays (contiguous inner dimension, so they vectorise eagerly too).
+    """
+    ny, nx = shape
+    _, c, b, cells = table.shape
+    p = points.shape[1]
     fx = ((points[..., 0] - origin[0]) / spacing[0]).clamp(0.0, nx - 1.0)
     fy = ((points[..., 1] - origin[1]) / spacing[1]).clamp(0.0, ny - 1.0)
-    i0 = fx.floor().clamp(max=nx - 2).long()
-    j0 = fy.floor().clamp(max=ny - 2).long()
-    wx = (fx - i0).unsqueeze(1)
-    wy = (fy - j0).unsqueeze(1)
-    flat = field.reshape(b, c, ny * nx)
-    base = (j0 * nx + i0).unsqueeze(1).expand(b, c, -1)
-    f00 = flat.gather(2, base)
-    f01 = flat.gather(2, base + 1)
-    f10 = flat.gather(2, base + nx)
-    f11 = flat.gather(2, base + nx + 1)
-    out = (f00 * (1 - wx) + f01 * wx) * (1 - wy) + (f10 * (1 - wx) + f11 * wx) * wy
-    return out.transpose(1, 2)
+    i0 = fx.floor().clamp(max=nx - 2)
+    j0 = fy.floor().clamp(max=ny - 2)
+    wx = (fx - i0).reshape(1, b * p)
+    wy = (fy - j0).reshape(1, b * p)
+    cell = torch.add(i0, j0, alpha=nx - 1).long()  # (B, P); exact: grids have far fewer than 2**24 cells
+    if b > 1:
+        cell = cell + torch.arange(0, b * cells, cells, device=cell.device).unsqueeze(-1)
+    coef = table.reshape(4 * c, b * cells).index_select(1, cell.reshape(-1)).view(4, c, b * p)
+    a, gx, gy, gxy = coef.unbind(0)  # (C, B * P) each
+    out = torch.addcmul(a, gx, wx).addcmul_(torch.addcmul(gy, gxy, wx), wy)
+    return out.view(c, b, p).permute(1, 2, 0)

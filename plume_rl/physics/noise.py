@@ -54,9 +54,19 @@ class ColouredNoise:
 
     def step(self, state: torch.Tensor, h: float, *, generator: torch.Generator) -> torch.Tensor:
         """One Euler-Maruyama step of ``h`` seconds."""
+        xi = torch.randn(state.shape[:-1], generator=generator, device=state.device)
+        return self.advance(state, h, xi)
+
+    def advance(self, state: torch.Tensor, h: float, xi: torch.Tensor) -> torch.Tensor:
+        """One Euler-Maruyama step of ``h`` seconds driven by given unit normals ``xi`` (shape ``state.shape[:-1]``).
+
+        The pure core of :meth:`step` (which draws ``xi`` from its generator): ``x' = x + h ẋ`` and
+        ``ẋ' = ẋ + h (-ω² x - 2ζω ẋ) + g ω² √h ξ``. Written with few, fusable operations so that it is cheap eagerly
+        at small batches and traces cleanly under ``torch.compile``.
+        """
         x, xd = state[..., 0], state[..., 1]
         w, z = self.bandwidth, self.damping
-        xi = torch.randn(x.shape, generator=generator, device=x.device)
-        x_new = x + h * xd
-        xd_new = xd + h * (-(w**2) * x - 2 * z * w * xd) + self.gain * w**2 * math.sqrt(h) * xi
+        x_new = torch.add(x, xd, alpha=h)
+        xd_new = torch.add(xd * (1.0 - 2.0 * h * z * w), x, alpha=-h * w**2)
+        xd_new = xd_new.add_(xi, alpha=self.gain * w**2 * math.sqrt(h))
         return torch.stack([x_new, xd_new], dim=-1)

@@ -1,0 +1,326 @@
+"""Throughput of the plume-tracing env and of its plume core, with peak memory.
+
+Measures, for scenario ``paper`` (``P`` plumes x ``K`` vehicles per plume, ``B = P*K`` vehicles):
+
+* ``env``: agent-steps/s through the full TorchRL env (``env.step_and_maybe_reset`` in a loop, so partial resets are
+  included), with a cheap "head upflow" policy ``action = atan2(-flow_y, -flow_x)``;
+* ``env+tf``: the same through ``plume_rl.transforms.standard_transforms(env)`` (``n/a`` if that does not import);
+* ``core``: filament-steps/s of ``env.model.step`` alone on ``P`` plumes, counting every ring slot
+  (``capacity * P`` per step); the share of active slots is printed alongside;
+* ``rss``: peak resident memory growth (MiB) of the worker process over building the env and running it.
+
+Every configuration runs in its own subprocess (clean peak RSS, no shared caches), warms up, then times ``--repeats``
+repeats and reports medians. Example::
+
+    python benchmarks/env_throughput.py                          # default table, ~2-3 min on 2 cores
+    python benchmarks/env_throughput.py --configs 64x16,1024x1 --repeats 7
+    python benchmarks/env_throughput.py --configs 64x16 --compile  # the compiled plume kernels
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from typing import Any
+
+DEFAULT_CONFIGS = "1x1,64x1,4x16,1024x1,64x16"
+DEFAULT_CORE = "1,64,256,1024"
+
+
+def _rss_mib() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def _policy(td: Any) -> Any:
+    import torch
+
+    flow = td.get("flow", None)
+    if flow is None:  # a transform stack that hides the raw flow: hold a fixed heading
+        return torch.zeros(td.batch_size[0], 1)
+    return torch.atan2(-flow[..., 1:2], -flow[..., 0:1])
+
+
+def _make(plumes: int, k: int, spec: dict[str, Any], transforms: bool) -> Any:
+    import plume_rl
+
+    env = plume_rl.make_env("paper", num_envs=plumes * k, seed=0, vehicles_per_plume=k)
+    _configure(env.model, spec)
+    if transforms:
+        from plume_rl.transforms import standard_transforms
+
+        env = standard_transforms(env)
+    return env
+
+
+def _configure(model: Any, spec: dict[str, Any]) -> None:
+    """Applies ``--compile`` / ``--fast-noise`` to the plume model (options of ``FilamentPlume``)."""
+    if spec["compile"]:
+        if not hasattr(model, "set_compile"):
+            raise SystemExit("this plume model has no compiled path")
+        model.set_compile(True)
+    if spec["fast_noise"]:
+        if not hasattr(model, "fast_noise"):
+            raise SystemExit("this plume model has no fast_noise option")
+        model.fast_noise = True
+
+
+def _time_env(env: Any, steps: int | None, repeats: int, budget_s: float) -> tuple[list[float], int, float]:
+    """Agent-steps/s of ``repeats`` timed runs of ``steps`` env steps (chosen from ``budget_s`` if ``None``).
+
+    Also returns the warm-up time (the first reset and 3 steps: where the compiled kernels get compiled).
+    """
+    import torch
+
+    b = env.batch_size[0]
+    t0 = time.perf_counter()
+    td = env.reset()
+
+    def run(n: int) -> float:
+        nonlocal td
+        t0 = time.perf_counter()
+        for _ in range(n):
+            td["action"] = _policy(td)
+            _, td = env.step_and_maybe_reset(td)
+        return time.perf_counter() - t0
+
+    with torch.inference_mode():
+        run(3)  # warm-up (first calls, lazy compilation)
+        warm = time.perf_counter() - t0
+        if steps is None:
+            per = run(5) / 5
+            steps = max(5, min(400, int(budget_s / max(per, 1e-6))))
+        rates = [b * steps / run(steps) for _ in range(repeats)]
+    return rates, steps, warm
+
+
+def _time_core(env: Any, plumes: int, steps: int | None, repeats: int, budget_s: float) -> dict[str, Any]:
+    """Filament-steps/s of the plume model's ``step`` on ``plumes`` plumes (every ring slot counted)."""
+    import torch
+
+    model, dt = env.model, env.scenario.dt
+    gen = torch.Generator().manual_seed(1)
+    src = torch.rand(plumes, 2, generator=gen) * 20 + torch.tensor([20.0, 40.0])
+    t0 = time.perf_counter()
+    with torch.inference_mode():
+        state = model.reset(plumes, dt=dt, generator=gen, device=torch.device("cpu"), source=src, spin_up=True)
+        cap = model.capacity
+
+        def run(n: int) -> float:
+            nonlocal state
+            t0 = time.perf_counter()
+            for _ in range(n):
+                state = model.step(state, dt, generator=gen)
+            return time.perf_counter() - t0
+
+        run(3)
+        warm = time.perf_counter() - t0
+        if steps is None:
+            per = run(3) / 3
+            steps = max(5, min(400, int(budget_s / max(per, 1e-6))))
+        rates = [cap * plumes * steps / run(steps) for _ in range(repeats)]
+        active = float(state["active"].float().mean())
+    return {"rates": rates, "steps": steps, "active": active, "capacity": cap, "warm_s": warm}
+
+
+def worker(spec: dict[str, Any]) -> dict[str, Any]:
+    """Runs one configuration in this process and returns its raw figures."""
+    import torch
+
+    torch.set_num_threads(spec["threads"])
+    rss0 = _rss_mib()
+    out: dict[str, Any] = {"spec": spec}
+    p, k = spec["plumes"], spec["k"]
+    if spec["kind"] == "env":
+        t0 = time.perf_counter()
+        env = _make(p, k, spec, transforms=False)
+        out["build_s"] = time.perf_counter() - t0
+        out["env"], out["env_steps"], out["warm_s"] = _time_env(env, spec["steps"], spec["repeats"], spec["budget_s"])
+        try:
+            import plume_rl.transforms as tfm
+
+            has_tf = hasattr(tfm, "standard_transforms")
+        except Exception:  # noqa: BLE001 - being written elsewhere; any import failure means n/a
+            has_tf = False
+        if has_tf:
+            try:
+                envt = _make(p, k, spec, transforms=True)
+                out["env_tf"], _, _ = _time_env(envt, spec["steps"], spec["repeats"], spec["budget_s"])
+            except Exception as e:  # noqa: BLE001
+                out["env_tf_error"] = f"{type(e).__name__}: {e}"
+    else:
+        env = _make(1, 1, spec, transforms=False)
+        out["core"] = _time_core(env, p, spec["steps"], spec["repeats"], spec["budget_s"])
+    out["rss_mib"] = _peak_rss_mib() - rss0
+    return out
+
+
+def _run_worker(spec: dict[str, Any]) -> dict[str, Any]:
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", json.dumps(spec)]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        return {"spec": spec, "error": res.stderr.strip().splitlines()[-1] if res.stderr.strip() else "failed"}
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def _fmt_rate(rates: list[float] | None) -> str:
+    if not rates:
+        return "n/a"
+    m = statistics.median(rates)
+    if m >= 1e6:
+        return f"{m / 1e6:.2f} M"
+    return f"{m / 1e3:.1f} k" if m >= 1e3 else f"{m:.0f}"
+
+
+def check() -> None:
+    """Compiled vs eager plume kernels (and the fast-noise stream) agree to float round-off: prints the errors."""
+    import torch
+
+    import plume_rl
+
+    base = plume_rl.make_env("paper", num_envs=1, seed=0).model
+    from plume_rl.physics import FilamentPlume
+
+    fails = 0
+    for fast in (False, True):
+        for b in (64, 40):
+            eager = FilamentPlume(base.flow, base.params, base.region, spin_up=30.0, fast_noise=fast)
+            comp = FilamentPlume(base.flow, base.params, base.region, spin_up=30.0, fast_noise=fast, compile=True)
+            ge, gc = torch.Generator().manual_seed(1), torch.Generator().manual_seed(1)
+            src = torch.rand(b, 2, generator=torch.Generator().manual_seed(2)) * 20 + torch.tensor([20.0, 40.0])
+            cpu = torch.device("cpu")
+            se = eager.reset(b, dt=1.0, generator=ge, device=cpu, source=src)
+            sc = comp.reset(b, dt=1.0, generator=gc, device=cpu, source=src)
+            for _ in range(30):
+                se, sc = eager.step(se, 1.0, generator=ge), comp.step(sc, 1.0, generator=gc)
+            pts = torch.rand(b, 16, 2, generator=torch.Generator().manual_seed(3)) * 100
+            d_pos = (se["pos"] - sc["pos"])[se["active"]].abs().max().item()
+            d_c = (eager.concentration(se, pts) - comp.concentration(sc, pts)).abs().max().item()
+            d_uv = (se["flow"]["uv"] - sc["flow"]["uv"]).abs().max().item()
+            same = torch.equal(se["active"], sc["active"]) and torch.equal(se["age"], sc["age"])
+            ok = same and d_pos < 1e-3 and d_c < 1e-4 and d_uv < 1e-5
+            fails += not ok
+            print(
+                f"fast_noise={fast!s:5} B={b}: 30 spin-up + 30 steps, max |pos| diff {d_pos:.1e} m, |uv| {d_uv:.1e}, "
+                f"|concentration| {d_c:.1e}, active/age identical {same}: {'ok' if ok else 'FAIL'}"
+            )
+        # The culled concentration (blocks out of reach skipped) against the dense sum of every filament.
+        from plume_rl.physics import gaussian_concentration
+
+        pts = sc["source"].unsqueeze(1) + torch.randn(b, 16, 2, generator=torch.Generator().manual_seed(4)) * 15
+        dense = gaussian_concentration(pts, sc["pos"], comp.variance(sc), sc["active"].float() * comp.params.amount)
+        d = (dense - comp.concentration(sc, pts)).abs().max().item()
+        ok = d < 1e-5 * max(1.0, dense.abs().max().item())
+        fails += not ok
+        print(f"culled vs dense concentration (max {dense.max().item():.2f}): max |diff| {d:.1e}: {'ok' if ok else 'FAIL'}")
+    if fails:
+        raise SystemExit(f"{fails} check(s) failed")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Parses the arguments, runs every configuration in a subprocess and prints the table."""
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--configs", default=DEFAULT_CONFIGS, help="env configurations PxK (plumes x vehicles/plume)")
+    ap.add_argument("--core", default=DEFAULT_CORE, help="plume counts for the plume-core benchmark ('' to skip)")
+    ap.add_argument("--repeats", type=int, default=5, help="timed repeats per figure (median reported)")
+    ap.add_argument("--steps", type=int, default=None, help="steps per repeat (default: from --budget)")
+    ap.add_argument("--budget", type=float, default=1.0, help="seconds per repeat when --steps is not given")
+    ap.add_argument("--threads", type=int, default=torch_threads_default(), help="torch intra-op threads")
+    ap.add_argument("--compile", action="store_true", help="FilamentPlume compile=True (torch.compile'd kernels)")
+    ap.add_argument("--fast-noise", action="store_true", help="FilamentPlume fast_noise=True (active-only draws)")
+    ap.add_argument("--check", action="store_true", help="only check compiled vs eager results and exit")
+    ap.add_argument("--json", default=None, help="also write the raw results to this file")
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args.worker is not None:
+        print(json.dumps(worker(json.loads(args.worker))))
+        return
+
+    base = {
+        "repeats": args.repeats,
+        "steps": args.steps,
+        "budget_s": args.budget,
+        "threads": args.threads,
+        "compile": args.compile,
+        "fast_noise": args.fast_noise,
+    }
+    if args.check:
+        check()
+        return
+    t_start = time.perf_counter()
+    results = []
+    print(
+        f"scenario paper, {args.threads} threads, compile={args.compile}, fast_noise={args.fast_noise}, "
+        f"medians of {args.repeats} repeats"
+    )
+    print()
+    hdr = (
+        f"{'P x K':>9} {'vehicles':>8} {'env agent-steps/s':>18} {'env+tf agent-steps/s':>21} {'peak RSS':>9} "
+        f"{'build+warm-up':>14}"
+    )
+    print(hdr)
+    print("-" * len(hdr))
+    for cfg in [c for c in args.configs.split(",") if c]:
+        p, k = (int(v) for v in cfg.lower().split("x"))
+        r = _run_worker({**base, "kind": "env", "plumes": p, "k": k})
+        results.append(r)
+        if "error" in r:
+            print(f"{cfg:>9} {p * k:>8}  error: {r['error']}")
+            continue
+        tf = _fmt_rate(r.get("env_tf")) if "env_tf_error" not in r else "error"
+        bw = f"{r['build_s']:.1f}+{r['warm_s']:.1f} s"
+        print(f"{cfg:>9} {p * k:>8} {_fmt_rate(r['env']):>18} {tf:>21} {r['rss_mib']:>5.0f} MiB {bw:>14}", flush=True)
+        if "env_tf_error" in r:
+            print(f"          transforms: {r['env_tf_error']}")
+    if args.core:
+        print()
+        hdr = (
+            f"{'plumes':>9} {'slots':>8} {'core filament-steps/s':>22} {'ms/step':>8} {'active':>7} {'peak RSS':>9} "
+            f"{'warm-up':>8}"
+        )
+        print(hdr)
+        print("-" * len(hdr))
+        for s in [c for c in args.core.split(",") if c]:
+            p = int(s)
+            r = _run_worker({**base, "kind": "core", "plumes": p, "k": 1})
+            results.append(r)
+            if "error" in r:
+                print(f"{p:>9}  error: {r['error']}")
+                continue
+            c = r["core"]
+            slots = c["capacity"] * p
+            ms = slots / statistics.median(c["rates"]) * 1e3
+            print(
+                f"{p:>9} {slots:>8} {_fmt_rate(c['rates']):>22} {ms:>8.2f} {c['active']:>6.0%} "
+                f"{r['rss_mib']:>5.0f} MiB {c['warm_s']:>6.1f} s",
+                flush=True,
+            )
+    print()
+    print(
+        "(core: every ring slot counted, capacity x plumes per step; 'active' = share of slots holding a filament; "
+        "build = env construction incl. plume spin-up; warm-up = first reset + 3 steps, incl. any compilation; "
+        f"total wall time {time.perf_counter() - t_start:.0f} s)"
+    )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
+
+
+def torch_threads_default() -> int:
+    """torch's default intra-op thread count (the number of cores), without importing torch here."""
+    return max(1, len(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else max(1, os.cpu_count() or 1)
+
+
+if __name__ == "__main__":
+    main()
