@@ -12,9 +12,13 @@ Measures, for scenario ``paper`` (``P`` plumes x ``K`` vehicles per plume, ``B =
 Every configuration runs in its own subprocess (clean peak RSS, no shared caches), warms up, then times ``--repeats``
 repeats and reports medians. Example::
 
-    python benchmarks/env_throughput.py                          # default table, ~2-3 min on 2 cores
+    python benchmarks/env_throughput.py                          # default table, ~3 min on 2 cores
     python benchmarks/env_throughput.py --configs 64x16,1024x1 --repeats 7
-    python benchmarks/env_throughput.py --configs 64x16 --compile  # the compiled plume kernels
+    python benchmarks/env_throughput.py --compile --fast-noise   # FilamentPlume(compile=True, fast_noise=True)
+    python benchmarks/env_throughput.py --check                  # compiled vs eager kernels agree
+
+Every random draw comes from the env's / the benchmark's seeded ``torch.Generator``; timings on a shared 2-core
+machine vary by +-10-30% between runs, so compare medians of runs made back to back.
 """
 
 from __future__ import annotations
@@ -222,7 +226,10 @@ def check() -> None:
         d = (dense - comp.concentration(sc, pts)).abs().max().item()
         ok = d < 1e-5 * max(1.0, dense.abs().max().item())
         fails += not ok
-        print(f"culled vs dense concentration (max {dense.max().item():.2f}): max |diff| {d:.1e}: {'ok' if ok else 'FAIL'}")
+        print(
+            f"culled vs dense concentration (max {dense.max().item():.2f}): max |diff| {d:.1e}: "
+            f"{'ok' if ok else 'FAIL'}"
+        )
     if fails:
         raise SystemExit(f"{fails} check(s) failed")
 
@@ -309,7 +316,7 @@ def main(argv: list[str] | None = None) -> None:
     print()
     print(
         "(core: every ring slot counted, capacity x plumes per step; 'active' = share of slots holding a filament; "
-        "build = env construction incl. plume spin-up; warm-up = first reset + 3 steps, incl. any compilation; "
+        "build = make_env; warm-up = first reset (plume spin-up) + 3 steps, incl. any compilation; "
         f"total wall time {time.perf_counter() - t_start:.0f} s)"
     )
     if args.json:

@@ -241,11 +241,6 @@ def test_coloured_noise_stays_stationary_from_init_and_autocorrelation():
     assert abs(emp - rho) < 5 * (1 - rho**2) / math.sqrt(channels) + bias, (emp, rho)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: explicit Euler-Maruyama inflates the stationary std by O(h omega / zeta): +22% at the paper "
-    "scenario's h = 1/3 s (pompy damping/bandwidth); the docstring claims the statistics do not depend on the step",
-)
 def test_coloured_noise_stationary_std_at_paper_substep():
     noise = ColouredNoise(gain=0.5, damping=0.1, bandwidth=0.2)  # paper.yaml: dt = 1 s, substeps = 3
     h, channels = 1.0 / 3.0, 20000
@@ -491,12 +486,6 @@ def test_ring_holds_exactly_the_last_capacity_releases():
     torch.testing.assert_close(ages, expected.expand(2, -1), atol=1e-4, rtol=0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: within a step the k-th new filament (age h(k+1)/n, youngest first) goes to slot ptr+k, so when the "
-    "capacity is not a multiple of the releases per step the ring overwrites a younger filament and keeps an older "
-    "one (here a 4.0 s filament survives with max_age 3.5 s and the 3.5 s one is lost)",
-)
 def test_ring_overwrites_oldest_when_capacity_not_multiple_of_releases():
     params = FilamentParams(release_rate=2.0, max_age=3.5, dispersion=0.0)  # capacity 7, 2 releases per 1 s step
     plume = FilamentPlume(UniformFlow(), params, BIG, spin_up=0.0)

@@ -176,7 +176,8 @@ class PlumeTracingEnv(EnvBase):
         self._time = torch.where(mask, zero, self._time)
         self._since = torch.where(mask, zero, self._since)
         self._steps = torch.where(mask, torch.zeros_like(self._steps), self._steps)
-        conc, flow = self._sense(self._pos)
+        # Only plumes with a reset vehicle need a new reading: TorchRL keeps the other rows from the caller's data.
+        conc, flow = self._sense(self._pos, None if reset is None else mask.view(p, k).any(dim=1))
         detected = conc >= self.scenario.sensor.threshold
         source = self.model.source(self._active).repeat_interleave(k, dim=0)
         outcome = torch.zeros(b, dtype=torch.long, device=self.device)
@@ -217,8 +218,13 @@ class PlumeTracingEnv(EnvBase):
     # ------------------------------------------------------------------ helpers
     @property
     def _active(self) -> TensorDict:
-        """The ``P`` plumes the vehicles are on (rows ``P:`` of the state are spares)."""
-        return self._plume[: self.num_plumes]
+        """The ``P`` plumes the vehicles are on (rows ``P:`` of the state are spares); a view, cached per state."""
+        if self.spare_plumes == 0:
+            return self._plume
+        cache = self.__dict__.get("_active_cache")
+        if cache is None or cache[0] is not self._plume:
+            cache = self.__dict__["_active_cache"] = (self._plume, self._plume[: self.num_plumes])
+        return cache[1]
 
     def _replace_plumes(self, idx: torch.Tensor) -> None:
         """Gives the plumes ``idx`` new realisations, from ready spares where possible.
@@ -226,6 +232,7 @@ class PlumeTracingEnv(EnvBase):
         When too few spares are ready, the missing plumes are spun up on the spot and, up to
         :attr:`max_spare_plumes`, as many fresh spares are added so that the pool keeps up with the reset rate.
         """
+        self.__dict__.pop("_active_cache", None)  # rows are about to be overwritten in place
         p, spin = self.num_plumes, self.model.spin_up_time
         ready = (self._spare_age >= spin - 1e-6).nonzero().squeeze(-1)
         m = min(idx.numel(), ready.numel())
@@ -272,12 +279,26 @@ class PlumeTracingEnv(EnvBase):
         hi = torch.tensor([r.x_max - m, r.y_max - m], device=self.device)
         return torch.maximum(torch.minimum(pos, hi), lo)
 
-    def _sense(self, pos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Concentration ``(B,)`` and flow ``(B, 2)`` readings at the vehicles, with sensor noise."""
+    def _sense(self, pos: torch.Tensor, plumes: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Concentration ``(B,)`` and flow ``(B, 2)`` readings at the vehicles, with sensor noise.
+
+        Args:
+            pos: Vehicle positions (m), shape ``(B, 2)``.
+            plumes: If given, a ``(P,)`` mask of the plumes to read; the other rows are zero.
+        """
         p, k, sensor = self.num_plumes, self.vehicles_per_plume, self.scenario.sensor
         pts = pos.view(p, k, 2)
-        conc = self.model.concentration(self._active, pts).reshape(-1)
-        flow = self.model.velocity(self._active, pts).reshape(-1, 2)
+        if plumes is None or plumes.all():
+            conc = self.model.concentration(self._active, pts).reshape(-1)
+            flow = self.model.velocity(self._active, pts).reshape(-1, 2)
+        else:
+            idx = plumes.nonzero().squeeze(-1)
+            sub = self._active[idx]
+            c = torch.zeros(p, k, device=self.device)
+            f = torch.zeros(p, k, 2, device=self.device)
+            c[idx] = self.model.concentration(sub, pts[idx])
+            f[idx] = self.model.velocity(sub, pts[idx])
+            conc, flow = c.reshape(-1), f.reshape(-1, 2)
         if sensor.concentration_noise > 0:
             noise = torch.randn(conc.shape, generator=self.rng, device=self.device)
             conc = (conc + sensor.concentration_noise * noise).clamp_min(0.0)

@@ -86,6 +86,8 @@ class PlumeConfig:
         dispersion: Filament random-walk intensity [m/√s].
         amount: Chemical per filament [concentration·m²].
         spin_up: Simulated time before ``t = 0`` so that a plume exists at the start [s].
+        compile: Run the filament kernel under ``torch.compile`` (about 2x faster for many plumes, ~30 s warm-up).
+        fast_noise: Draw random-walk normals only for live filaments (same statistics, about half the draws).
     """
 
     model: Literal["filaments", "recorded"] = "filaments"
@@ -97,6 +99,8 @@ class PlumeConfig:
     dispersion: float = 0.3
     amount: float = 1.0
     spin_up: float = 120.0
+    compile: bool = False
+    fast_noise: bool = False
 
 
 @dataclass(frozen=True)
@@ -330,7 +334,7 @@ def build_plume_model(scenario: Scenario, device: str = "cpu") -> PlumeModel:
             dispersion=p.dispersion,
             amount=p.amount,
         )
-        model = FilamentPlume(flow, params, region, spin_up=p.spin_up)
+        model = FilamentPlume(flow, params, region, spin_up=p.spin_up, compile=p.compile, fast_noise=p.fast_noise)
         model.releases_per_step(scenario.dt)
     except ValueError as e:
         raise ConfigError(f"'plume' in scenario '{scenario.name}': {e}") from e

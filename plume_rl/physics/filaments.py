@@ -9,7 +9,9 @@ variance grows linearly with age). Its size (the standard deviation of its Gauss
 age, ``σ_i² = σ_0² + γ · age``, and it carries a fixed amount ``Q`` of chemical, so that the concentration at a point
 ``x`` is
 
-.. math:: c(\\mathbf x) = \\sum_i \\frac{Q}{2\\pi\\sigma_i^2} \\exp\\left(-\\frac{|\\mathbf x - \\mathbf X_i|^2}{2\\sigma_i^2}\\right).
+.. math::
+    c(\\mathbf x) = \\sum_i \\frac{Q}{2\\pi\\sigma_i^2}
+    \\exp\\left(-\\frac{|\\mathbf x - \\mathbf X_i|^2}{2\\sigma_i^2}\\right).
 
 Storage is fixed: a ring of ``capacity = ceil(rate · max_age)`` slots per plume. The source writes its new filaments
 over the oldest slots, so memory does not grow with episode length; filaments that leave the region are switched off
@@ -175,7 +177,13 @@ def culled_concentration(
 
 
 def _concentration_kernel(
-    points: torch.Tensor, pos: torch.Tensor, age: torch.Tensor, active: torch.Tensor, s0sq: float, gamma: float, q: float
+    points: torch.Tensor,
+    pos: torch.Tensor,
+    age: torch.Tensor,
+    active: torch.Tensor,
+    s0sq: float,
+    gamma: float,
+    q: float,
 ) -> torch.Tensor:
     """:meth:`FilamentPlume.concentration` as one pure function (compiled into one fused reduction)."""
     weight = active.to(points.dtype) * q
@@ -235,8 +243,8 @@ def _advance_grid(
     """One filament step on a gridded flow (:class:`FarrellFlow`), velocity by bilinear interpolation of ``uv``.
 
     Pure tensor function: the random numbers are inputs (drawn by the caller from its generator; see
-    :func:`_walk_noise` for their two forms), so that it runs the same eagerly and under ``torch.compile``. Returns the moved ``pos``, ``age``, ``active`` and the positions of
-    the new releases ``(B, n_new, 2)``.
+    :func:`_walk_noise` for their two forms), so that it runs the same eagerly and under ``torch.compile``.
+    Returns the moved ``pos``, ``age``, ``active`` and the positions of the new releases ``(B, n_new, 2)``.
     """
     if torch.compiler.is_compiling():
         # Planar per-filament formulation: one loop over the filaments with the eight corner values gathered
@@ -254,7 +262,7 @@ def _advance_grid(
 def _grid_uv(
     uv: torch.Tensor, x: torch.Tensor, y: torch.Tensor, origin: tuple[float, float], spacing: tuple[float, float]
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Bilinear ``(u, v)`` of a ``(B, 2, ny, nx)`` grid at planar points ``x``, ``y`` ``(B, M)`` (as :func:`bilinear`)."""
+    """Bilinear ``(u, v)`` of a ``(B, 2, ny, nx)`` grid at planar points ``x``, ``y`` ``(B, M)`` (see ``bilinear``)."""
     b, _, ny, nx = uv.shape
     fx = ((x - origin[0]) / spacing[0]).clamp(0.0, nx - 1.0)
     fy = ((y - origin[1]) / spacing[1]).clamp(0.0, ny - 1.0)
@@ -333,6 +341,7 @@ def _release(
 
 
 _BLOCK = 50  # slots per block of culled_concentration (50 consecutive releases: 5 s of a 10 /s source)
+_CULL_MIN_PAIRS = 200_000  # smallest B * P * N for which culling beats the dense sum (measured, 2 cores)
 _COMPILED: dict[object, object] = {}
 
 
@@ -372,18 +381,21 @@ class FilamentPlume:
         params: Filament parameters.
         region: The simulation region; filaments that leave it (plus a margin) are switched off.
         spin_up: How long a new plume runs before it is handed out by :meth:`reset` (s).
-        compile: Run the per-filament work of :meth:`step` and :meth:`concentration` as kernels compiled by
-            ``torch.compile`` (one fused loop each) for batches of at least :attr:`compile_min_slots` filament slots (smaller ones,
-            e.g. the sub-batches of partial resets, stay eager). The first call of each kernel compiles it (tens of
-            seconds on 2 cores). Results agree with the eager path to float round-off.
+        compile: Run the per-filament work of :meth:`step` (and the dense :meth:`concentration`), and the Farrell
+            flow's FTCS sub-step, as kernels compiled by ``torch.compile`` (one fused loop each), for batches of at
+            least two plumes and :attr:`compile_min_slots` slots; single plumes stay eager. The batch size is
+            symbolic, so partial resets' sub-batches reuse the compiled graphs. The first call of each kernel
+            compiles it (10-30 s on 2 cores; cached on disk by inductor afterwards). Results agree with the eager
+            path to float round-off. Also settable later with :meth:`set_compile`.
         fast_noise: Draw the random walk's normals only for the active filaments: switched-off slots need none (their
             positions are never used again), so a plume that has filled its region needs about half the draws, with
             the same statistics for every active filament. With ``False``, a dense ``torch.randn(B, N + n_new, 2)``
             block is drawn per step: the random stream of the original implementation, bit for bit.
     """
 
-    #: Smallest ``B * N`` (for the concentration, ``B * P * N``) run by the compiled kernels when ``compile`` is on.
-    compile_min_slots: int = 32768
+    #: Smallest ``B * N`` run by the compiled kernels when ``compile`` is on (single plumes always stay eager, so
+    #: that one compiled graph with a symbolic batch size serves every sub-batch of two or more plumes).
+    compile_min_slots: int = 4096
 
     def __init__(
         self,
@@ -496,7 +508,7 @@ class FilamentPlume:
         b, n, _ = pos.shape
         dev = pos.device
         # Random numbers, all from `generator`: the flow's first, then the filaments' random walk and releases.
-        if self.compile and isinstance(self.flow, FarrellFlow) and b * self.flow.shape[0] * self.flow.shape[1] >= 8192:
+        if self.compile and isinstance(self.flow, FarrellFlow) and b >= 8:
             flow = self.flow.step_with(fstate, dt, generator=generator, stencil=_compiled_stencil)
         else:
             flow = self.flow.step(fstate, dt, generator=generator)
@@ -511,10 +523,11 @@ class FilamentPlume:
         else:  # the dense stream: torch.randn for every slot and release (the original implementation's stream)
             dense = torch.randn(b, n + n_new, 2, generator=generator, device=dev)
             walk, csum, fresh = dense[:, :n], None, dense[:, n:].contiguous()
-        new_age = torch.arange(1, n_new + 1, device=dev, dtype=pos.dtype) * (dt / n_new)  # spread over the step
+        # spread over the step, oldest first, so the ring always overwrites its oldest slots
+        new_age = torch.arange(n_new, 0, -1, device=dev, dtype=pos.dtype) * (dt / n_new)
         m, r = p.region_margin, self.region
         bounds = (r.x_min - m, r.x_max + m, r.y_min - m, r.y_max + m)
-        use_compiled = self.compile and b * n >= self.compile_min_slots
+        use_compiled = self.compile and b >= 2 and b * n >= self.compile_min_slots
         if isinstance(self.flow, FarrellFlow):
             # Advect with the flow at the start of the step (explicit Euler), disperse with sqrt(dt) scaling.
             args = (pos, age, active, fstate["uv"], src, walk, csum, fresh, new_age)
@@ -584,12 +597,12 @@ class FilamentPlume:
         p = self.params
         pos, age, active = state["pos"], state["age"], state["active"]
         b, k, n = points.shape[0], points.shape[1], pos.shape[1]
-        if k >= 4 and n >= 2 * _BLOCK and b * k * n >= self.compile_min_slots:
+        if k >= 4 and n >= 2 * _BLOCK and b * k * n >= _CULL_MIN_PAIRS:
             # Several points per plume (e.g. K vehicles): skip the blocks of filaments out of reach of each point.
             return culled_concentration(points, pos, age, active, p, block=_BLOCK)
         args = (points, pos, age, active)
         kernel = _concentration_kernel
-        if self.compile and b * k * n >= self.compile_min_slots:
+        if self.compile and b >= 2 and b * k * n >= self.compile_min_slots:
             _dynamic_batch(*args)
             kernel = _compiled(kernel)
         return kernel(*args, p.initial_size**2, p.growth_rate, p.amount)

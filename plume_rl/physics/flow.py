@@ -21,8 +21,8 @@ The recorded flow (replayed from a file) lives in :mod:`plume_rl.physics.recorde
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Protocol
 
 import torch
@@ -31,7 +31,16 @@ from tensordict import TensorDict
 from plume_rl.physics.grid import Rect, bilinear
 from plume_rl.physics.noise import ColouredNoise
 
-__all__ = ["Flow", "UniformFlow", "FarrellFlow", "draw_mean_velocity", "farrell_substeps", "fast_tensordict", "ftcs_substep", "ftcs_substep_fused"]
+__all__ = [
+    "Flow",
+    "UniformFlow",
+    "FarrellFlow",
+    "draw_mean_velocity",
+    "farrell_substeps",
+    "fast_tensordict",
+    "ftcs_substep",
+    "ftcs_substep_fused",
+]
 
 
 class Flow(Protocol):
@@ -135,8 +144,14 @@ def farrell_substeps(
         uv: Grid velocity, shape ``(B, 2, ny, nx)``.
         xi: Unit normals driving the noise, shape ``(S, B, 2, 4)``.
         blend: Corner-blend weights, shape ``(4, ny * nx)``.
-        ax, ay, bx, by: FTCS coefficients (see :meth:`FarrellFlow.coefficients`).
-        h, damp, spring, kick: Euler-Maruyama coefficients of the corner noise.
+        ax: FTCS coefficient ``h Kx / (2 dx²)`` (see :meth:`FarrellFlow.coefficients`).
+        ay: FTCS coefficient ``h Ky / (2 dy²)``.
+        bx: FTCS coefficient ``h / (2 dx)``.
+        by: FTCS coefficient ``h / (2 dy)``.
+        h: Sub-step (s).
+        damp: Euler-Maruyama factor ``1 - 2 h ζ ω`` of the corner noise's ``ẋ``.
+        spring: Euler-Maruyama factor ``-h ω²`` of ``x`` in ``ẋ``.
+        kick: Noise amplitude ``g ω² √h`` of the corner noise.
         stencil: The FTCS sub-step ``stencil(uv, boundary, ax, ay, bx, by) -> uv``; default :func:`ftcs_substep`
             (eager, in place into ``boundary``); :func:`ftcs_substep_fused` is the one to ``torch.compile``.
 
@@ -163,9 +178,7 @@ def farrell_substeps(
     return noise, uv
 
 
-def ftcs_substep(
-    uv: torch.Tensor, boundary: torch.Tensor, ax: float, ay: float, bx: float, by: float
-) -> torch.Tensor:
+def ftcs_substep(uv: torch.Tensor, boundary: torch.Tensor, ax: float, ay: float, bx: float, by: float) -> torch.Tensor:
     """One FTCS sub-step of the grid velocity, written into the interior of ``boundary`` (returned).
 
     ``c' = c + ax (E + W - 2c) + ay (N + S - 2c) - bx u (E - W) - by v (N - S)`` on the interior nodes, the
@@ -300,7 +313,8 @@ class FarrellFlow:
             raise ValueError(
                 f"FarrellFlow: time step dt={dt} s in {self.substeps} substep(s) gives h={h:.4g} s, above the "
                 f"explicit scheme's stability limit {limit:.4g} s (FTCS: h(Kx/dx²+Ky/dy²)<=1, h|u|²<=min(K), "
-                f"h|u|(1/dx+1/dy)<=1, with grid spacing {self.spacing} m and |u| <= mean + 4 noise std). Use substeps >= {need} or a smaller dt."
+                f"h|u|(1/dx+1/dy)<=1, with grid spacing {self.spacing} m and |u| <= mean + 4 noise std). "
+                f"Use substeps >= {need} or a smaller dt."
             )
 
     def init(self, batch: int, *, generator: torch.Generator, device: torch.device) -> TensorDict:
@@ -333,7 +347,9 @@ class FarrellFlow:
         xi = torch.empty((self.substeps, *noise.shape[:-1]), dtype=noise.dtype, device=noise.device)
         for k in range(self.substeps):
             xi[k].normal_(generator=generator)
-        noise, uv = farrell_substeps(mean, noise, uv, xi, self._blend_weights(uv), stencil=stencil, **self.coefficients(h))
+        noise, uv = farrell_substeps(
+            mean, noise, uv, xi, self._blend_weights(uv), stencil=stencil, **self.coefficients(h)
+        )
         return fast_tensordict({"mean": mean, "noise": noise, "uv": uv}, state.batch_size, uv.device)
 
     def substep(self, dt: float) -> float:

@@ -4,9 +4,10 @@ For each independent channel the state is ``(x, ẋ)`` and
 
 .. math:: \\ddot x + 2\\zeta\\omega\\dot x + \\omega^2 x = g\\,\\omega^2\\,\\xi(t),
 
-with :math:`\\xi` unit white noise. It is integrated by Euler-Maruyama, so the random increment scales with
-:math:`\\sqrt{h}` and the statistics do not depend on the step (pompy's default scales it with ``h``, which makes the
-noise level depend on the time step). The stationary variance is :math:`g^2\\omega / (4\\zeta)`.
+with :math:`\\xi` unit white noise. It is integrated by semi-implicit Euler-Maruyama (rate first, then position),
+so the random increment scales with :math:`\\sqrt{h}` and the statistics barely depend on the step (pompy's
+default scales it with ``h``, which makes the noise level depend on the time step). The stationary variance is
+:math:`g^2\\omega / (4\\zeta)`.
 """
 
 from __future__ import annotations
@@ -41,9 +42,7 @@ class ColouredNoise:
         """Standard deviation of ``x`` in the stationary state, ``g sqrt(ω / (4ζ))``."""
         return self.gain * math.sqrt(self.bandwidth / (4.0 * self.damping))
 
-    def init(
-        self, shape: tuple[int, ...], *, generator: torch.Generator, device: torch.device
-    ) -> torch.Tensor:
+    def init(self, shape: tuple[int, ...], *, generator: torch.Generator, device: torch.device) -> torch.Tensor:
         """Draws states from the stationary distribution, shape ``(*shape, 2)`` holding ``(x, ẋ)``.
 
         In the stationary state ``x`` and ``ẋ`` are uncorrelated and ``std(ẋ) = ω std(x)``.
@@ -60,13 +59,15 @@ class ColouredNoise:
     def advance(self, state: torch.Tensor, h: float, xi: torch.Tensor) -> torch.Tensor:
         """One Euler-Maruyama step of ``h`` seconds driven by given unit normals ``xi`` (shape ``state.shape[:-1]``).
 
-        The pure core of :meth:`step` (which draws ``xi`` from its generator): ``x' = x + h ẋ`` and
-        ``ẋ' = ẋ + h (-ω² x - 2ζω ẋ) + g ω² √h ξ``. Written with few, fusable operations so that it is cheap eagerly
-        at small batches and traces cleanly under ``torch.compile``.
+        The pure core of :meth:`step` (which draws ``xi`` from its generator):
+        ``ẋ' = ẋ + h (-ω² x - 2ζω ẋ) + g ω² √h ξ`` and then ``x' = x + h ẋ'`` (semi-implicit Euler: the fully explicit
+        update inflates the stationary variance by about ``hω/(2ζ)``, 22% at the paper's sub-step). Written with
+        few, fusable operations so that it is cheap eagerly at small batches and traces cleanly under
+        ``torch.compile``.
         """
         x, xd = state[..., 0], state[..., 1]
         w, z = self.bandwidth, self.damping
-        x_new = torch.add(x, xd, alpha=h)
         xd_new = torch.add(xd * (1.0 - 2.0 * h * z * w), x, alpha=-h * w**2)
         xd_new = xd_new.add_(xi, alpha=self.gain * w**2 * math.sqrt(h))
+        x_new = torch.add(x, xd_new, alpha=h)  # semi-implicit: the position uses the new rate
         return torch.stack([x_new, xd_new], dim=-1)
