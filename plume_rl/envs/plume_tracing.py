@@ -105,6 +105,8 @@ class PlumeTracingEnv(EnvBase):
         self.spare_plumes = spare_plumes
         self.max_spare_plumes = max(spare_plumes, 4 * num_plumes if self.model.spin_up_time > 0 else 0)
         self._spare_age = torch.zeros(spare_plumes)
+        self._steps_taken = 0  # env steps, and plumes replaced, since construction: the reset rate sizes the pool
+        self._plumes_replaced = 0
         self.region = self.scenario.rect
         self.rng = torch.Generator(device=self.device)
         self.rng.manual_seed(torch.seed() if seed is None else seed)
@@ -127,6 +129,7 @@ class PlumeTracingEnv(EnvBase):
         new = old + (s.vehicle_speed * dt) * torch.stack([heading.cos(), heading.sin()], dim=-1)
         self._plume = self.model.step(self._plume, dt, generator=self.rng)
         self._spare_age += dt
+        self._steps_taken += 1
         self._pos, self._heading = new, heading
         self._time = self._time + dt
         self._steps = self._steps + 1
@@ -230,7 +233,8 @@ class PlumeTracingEnv(EnvBase):
         """Gives the plumes ``idx`` new realisations, from ready spares where possible.
 
         When too few spares are ready, the missing plumes are spun up on the spot and, up to
-        :attr:`max_spare_plumes`, as many fresh spares are added so that the pool keeps up with the reset rate.
+        :attr:`max_spare_plumes`, fresh spares are added until the pool matches the observed reset rate: with ``r``
+        plumes replaced per step and a spin-up of ``S`` steps, about ``1.25 r S`` spares are needed.
         """
         self.__dict__.pop("_active_cache", None)  # rows are about to be overwritten in place
         p, spin = self.num_plumes, self.model.spin_up_time
@@ -242,9 +246,12 @@ class PlumeTracingEnv(EnvBase):
             self._plume[spare_rows] = self._new_plumes(m, spin_up=False)
             self._spare_age[ready[:m]] = 0.0
         short = idx.numel() - m
+        self._plumes_replaced += idx.numel()
         if short:
             self._plume[idx[m:]] = self._new_plumes(short)
-            grow = min(short, self.max_spare_plumes - self.spare_plumes)
+            rate = self._plumes_replaced / max(self._steps_taken, 1)
+            target = math.ceil(1.25 * rate * spin / self.scenario.dt)
+            grow = min(short, target - self.spare_plumes, self.max_spare_plumes - self.spare_plumes)
             if grow > 0:
                 self._plume = torch.cat([self._plume, self._new_plumes(grow, spin_up=False)], dim=0)
                 self._spare_age = torch.cat([self._spare_age, torch.zeros(grow)])
