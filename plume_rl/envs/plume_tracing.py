@@ -11,7 +11,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from plume_rl.envs.scenario import Scenario, build_plume_model, load_scenario
-from plume_rl.physics import PlumeModel
+from plume_rl.physics import FilamentPlume, PlumeModel
 
 __all__ = ["OUTCOMES", "PlumeTracingEnv"]
 
@@ -215,8 +215,8 @@ class PlumeTracingEnv(EnvBase):
         # A new seed starts everything afresh (spares included), so that set_seed(s); reset() repeats an episode.
         self.rng.manual_seed(torch.seed() if seed is None else seed)
         self._plume = None
-        if hasattr(self.model, "_ptr"):
-            self.model._ptr = 0
+        if isinstance(self.model, FilamentPlume):
+            self.model.rewind()
 
     # ------------------------------------------------------------------ helpers
     @property

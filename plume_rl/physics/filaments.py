@@ -447,6 +447,10 @@ class FilamentPlume:
             device=device,
         )
 
+    def rewind(self) -> None:
+        """Puts the shared ring pointer back to slot 0, as after construction (for reproducible restarts)."""
+        self._ptr = 0
+
     def reset(
         self,
         batch: int,
