@@ -124,7 +124,8 @@ class PlumeTracingEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         s = self.scenario
         k, dt = self.vehicles_per_plume, s.dt
-        heading = tensordict.get("action").reshape(-1).clamp(-math.pi, math.pi)
+        # an angle: wrap into [-pi, pi) rather than clip, so that a policy that overshoots still turns the right way
+        heading = torch.remainder(tensordict.get("action").reshape(-1) + math.pi, 2 * math.pi) - math.pi
         old = self._pos
         new = old + (s.vehicle_speed * dt) * torch.stack([heading.cos(), heading.sin()], dim=-1)
         self._plume = self.model.step(self._plume, dt, generator=self.rng)
