@@ -591,3 +591,18 @@ def test_concentration_is_linear_in_filaments():
     w0 = w.clone()
     w0[:, 2] = 0.0  # a switched-off slot contributes nothing
     torch.testing.assert_close(gaussian_concentration(pts, pos, var, w0), total - part2)
+
+
+def test_farrell_corner_noise_has_the_stationary_std_at_the_paper_substep():
+    # The Farrell flow must drive its corners with the same (semi-implicit) noise update as ColouredNoise: the fully
+    # explicit update would sit ~22 % above stationary_std() at the paper's h = 1/3 s.
+    noise = ColouredNoise(gain=0.5, damping=0.1, bandwidth=0.2)
+    flow = FarrellFlow(Rect(0.0, 100.0, 0.0, 100.0), noise=noise, substeps=3)
+    g = torch.Generator().manual_seed(3)
+    state = flow.init(512, generator=g, device=torch.device("cpu"))
+    for _ in range(150):  # 50 s per 50 steps; sample after the stationary draw has been kept for a while
+        state = flow.step(state, 1.0, generator=g)
+    x = state["noise"][..., 0].reshape(-1).double()
+    n = x.numel()
+    expected = noise.stationary_std()
+    assert abs(x.std().item() - expected) < 5 * expected / math.sqrt(2 * n) + 0.01 * expected, (x.std(), expected)

@@ -126,14 +126,12 @@ def farrell_substeps(
     xi: torch.Tensor,
     blend: torch.Tensor,
     *,
+    corner_noise: ColouredNoise,
     ax: float,
     ay: float,
     bx: float,
     by: float,
     h: float,
-    damp: float,
-    spring: float,
-    kick: float,
     stencil: Callable[..., torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The pure core of :meth:`FarrellFlow.step`: ``xi.shape[0]`` sub-steps of corner noise and FTCS.
@@ -148,10 +146,8 @@ def farrell_substeps(
         ay: FTCS coefficient ``h Ky / (2 dy²)``.
         bx: FTCS coefficient ``h / (2 dx)``.
         by: FTCS coefficient ``h / (2 dy)``.
+        corner_noise: The corner noise's model; its :meth:`ColouredNoise.advance` is the update.
         h: Sub-step (s).
-        damp: Euler-Maruyama factor ``1 - 2 h ζ ω`` of the corner noise's ``ẋ``.
-        spring: Euler-Maruyama factor ``-h ω²`` of ``x`` in ``ẋ``.
-        kick: Noise amplitude ``g ω² √h`` of the corner noise.
         stencil: The FTCS sub-step ``stencil(uv, boundary, ax, ay, bx, by) -> uv``; default :func:`ftcs_substep`
             (eager, in place into ``boundary``); :func:`ftcs_substep_fused` is the one to ``torch.compile``.
 
@@ -161,12 +157,10 @@ def farrell_substeps(
     b, c, ny, nx = uv.shape
     steps = xi.shape[0]
     # The corner noise does not depend on the grid: run its sub-steps first and blend all boundaries at once.
-    x, xd = noise.unbind(-1)
     xs = []
     for k in range(steps):
-        x, xd = torch.add(x, xd, alpha=h), torch.add(xd * damp, x, alpha=spring).add_(xi[k], alpha=kick)
-        xs.append(x)
-    noise = torch.stack([x, xd], dim=-1)
+        noise = corner_noise.advance(noise, h, xi[k])
+        xs.append(noise[..., 0])
     corners = torch.stack(xs).add_(mean.unsqueeze(-1))  # (S, B, 2, 4)
     bnd = torch.matmul(corners, blend).view(steps, b, c, ny, nx)  # every sub-step's boundary blend over the grid
     if stencil is None:
@@ -322,7 +316,8 @@ class FarrellFlow:
         mean = draw_mean_velocity(batch, self.speed, self.direction_deg, generator=generator, device=device)
         noise = self.noise.init((batch, 2, 4), generator=generator, device=device)
         nx, ny = self.shape
-        uv = self._boundary_blend(mean, noise[..., 0], nx, ny)
+        corners = mean.unsqueeze(-1) + noise[..., 0]  # (B, 2, 4)
+        uv = torch.matmul(corners, self._blend_weights(corners)).view(batch, 2, ny, nx)
         return TensorDict({"mean": mean, "noise": noise, "uv": uv}, batch_size=[batch], device=device)
 
     def step(self, state: TensorDict, dt: float, *, generator: torch.Generator) -> TensorDict:
@@ -348,7 +343,14 @@ class FarrellFlow:
         for k in range(self.substeps):
             xi[k].normal_(generator=generator)
         noise, uv = farrell_substeps(
-            mean, noise, uv, xi, self._blend_weights(uv), stencil=stencil, **self.coefficients(h)
+            mean,
+            noise,
+            uv,
+            xi,
+            self._blend_weights(uv),
+            corner_noise=self.noise,
+            stencil=stencil,
+            **self.coefficients(h),
         )
         return fast_tensordict({"mean": mean, "noise": noise, "uv": uv}, state.batch_size, uv.device)
 
@@ -361,7 +363,7 @@ class FarrellFlow:
         return ok
 
     def coefficients(self, h: float) -> dict[str, float]:
-        """Scalar coefficients of one FTCS sub-step of ``h`` seconds, and of the corner noise's Euler-Maruyama step.
+        """Scalar coefficients of one FTCS sub-step of ``h`` seconds.
 
         The interior update is ``c' = c + ax (E + W - 2c) + ay (N + S - 2c) - bx u (E - W) - by v (N - S)`` with
         ``ax = h Kx / (2 dx²)``, ``ay = h Ky / (2 dy²)``, ``bx = h / (2 dx)``, ``by = h / (2 dy)``: the centred
@@ -369,21 +371,14 @@ class FarrellFlow:
         """
         dx, dy = self.spacing
         kx, ky = self.diffusivity
-        nz = self.noise
-        w, z = nz.bandwidth, nz.damping
-        return {
-            "ax": 0.5 * kx * h / dx**2,
-            "ay": 0.5 * ky * h / dy**2,
-            "bx": h / (2 * dx),
-            "by": h / (2 * dy),
-            "h": h,
-            "damp": 1.0 - 2.0 * h * z * w,
-            "spring": -h * w**2,
-            "kick": nz.gain * w**2 * math.sqrt(h),
-        }
+        return {"ax": 0.5 * kx * h / dx**2, "ay": 0.5 * ky * h / dy**2, "bx": h / (2 * dx), "by": h / (2 * dy), "h": h}
 
     def _blend_weights(self, like: torch.Tensor) -> torch.Tensor:
-        """The corner-blend weights of :meth:`_boundary_blend`, shape ``(4, ny * nx)``, cached per dtype/device."""
+        """Bilinear blend weights of the four corners over the grid, shape ``(4, ny * nx)``, cached per dtype/device.
+
+        Corners are ordered ``(x_min, y_min), (x_max, y_min), (x_min, y_max), (x_max, y_max)``; on the edges the
+        blend is the linear interpolation between the two corners the edge joins.
+        """
         nx, ny = self.shape
         key = (nx, ny, like.dtype, like.device)
         wts = _BLEND.get(key)
@@ -401,22 +396,3 @@ class FarrellFlow:
     def mean_velocity(self, state: TensorDict) -> torch.Tensor:
         """The realisation's mean flow."""
         return state["mean"]
-
-    @staticmethod
-    def _boundary_blend(mean: torch.Tensor, corner_noise: torch.Tensor, nx: int, ny: int) -> torch.Tensor:
-        """Bilinear blend of the four corner velocities over the grid, shape ``(B, 2, ny, nx)``.
-
-        On the edges this is the linear interpolation between the two corners the edge joins.
-
-        Args:
-            mean: Mean flow (m/s), shape ``(B, 2)``.
-            corner_noise: Noise at the corners (m/s), shape ``(B, 2, 4)``; corners ordered
-                ``(x_min, y_min), (x_max, y_min), (x_min, y_max), (x_max, y_max)``.
-            nx: Nodes along x.
-            ny: Nodes along y.
-        """
-        corners = mean.unsqueeze(-1) + corner_noise
-        t = torch.linspace(0.0, 1.0, nx, device=mean.device)
-        s = torch.linspace(0.0, 1.0, ny, device=mean.device).unsqueeze(-1)
-        c00, c10, c01, c11 = (corners[..., k, None, None] for k in range(4))
-        return (1 - s) * ((1 - t) * c00 + t * c10) + s * ((1 - t) * c01 + t * c11)
