@@ -1,15 +1,24 @@
 """The ``plume-rl`` command.
 
-``plume-rl run`` rolls out a baseline policy on a scenario and prints the episode outcomes; ``plume-rl scenarios``
-lists the built-in scenarios; ``plume-rl record`` writes the simulator's plume to a recorded-plume file.
+``plume-rl run`` rolls out a baseline policy on a scenario and prints the episode outcomes; ``plume-rl evaluate``
+runs the evaluation protocol (fixed episodes, Table I's metrics) for one or more policies and writes their reports;
+``plume-rl scenarios`` lists the built-in scenarios; ``plume-rl record`` writes the simulator's plume to a
+recorded-plume file.
+
+Each subcommand is one ``_add_<name>(sub)`` function that adds its parser and sets ``func``; :func:`build_parser`
+calls them in turn. Errors a user can fix (``ValueError``, ``FileNotFoundError``, ``FileExistsError``) end the
+command with exit code 2 and one line on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 __all__ = ["main"]
 
@@ -57,11 +66,137 @@ def _record(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of ``plume-rl``."""
-    parser = argparse.ArgumentParser(prog="plume-rl", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+def _parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` items (dotted keys, YAML values) as nested scenario overrides."""
+    import yaml
 
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or not key.strip() or any(not p for p in key.strip().split(".")):
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. max_steps=200 or flow.speed=0.5")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise ValueError(f"--set {item!r}: the value is not valid YAML ({e})") from e
+        parts = key.strip().split(".")
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"--set {item!r}: '{p}' is set both as a value and as a section")
+        node[parts[-1]] = value
+    return out
+
+
+def _check_device(name: str) -> None:
+    """Raises ``ValueError`` unless ``name`` is a torch device this machine has."""
+    import torch
+
+    try:
+        dev = torch.device(name)
+    except RuntimeError as e:
+        raise ValueError(f"--device {name!r} is not a torch device ({e})") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {name!r}: CUDA is not available on this machine")
+
+
+def _unique_names(names: Sequence[str]) -> list[str]:
+    """Names made distinct by appending ``-2``, ``-3``, ... to repeats."""
+    seen: dict[str, int] = {}
+    out = []
+    for n in names:
+        seen[n] = seen.get(n, 0) + 1
+        out.append(n if seen[n] == 1 else f"{n}-{seen[n]}")
+    return out
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from plume_rl import load_scenario
+    from plume_rl.evaluation import (
+        _safe_name,
+        convergence_from_log,
+        default_out_dir,
+        evaluation_seed,
+        markdown_table,
+        prepare_evaluation,
+        write_report,
+    )
+    from plume_rl.policies.registry import resolve_policy
+
+    # Everything is checked, and every env and policy built, before the first episode runs.
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.num_envs < 1:
+        raise ValueError(f"--num-envs must be >= 1, got {args.num_envs}")
+    try:
+        evaluation_seed(args.seed, 0)
+    except ValueError:
+        raise ValueError(f"--seed must be in [0, {1 << 20}), got {args.seed}") from None
+    _check_device(args.device)
+    overrides = _parse_overrides(args.set)
+    sc = load_scenario(args.scenario, **overrides)
+    if args.num_envs % sc.vehicles_per_plume:
+        raise ValueError(
+            f"--num-envs {args.num_envs} must be a multiple of the scenario's vehicles_per_plume "
+            f"({sc.vehicles_per_plume})"
+        )
+    specs = [resolve_policy(p, seed=args.seed) for p in args.policies]
+    names = _unique_names([s.name for s in specs])
+    specs = [dataclasses.replace(s, name=n) for s, n in zip(specs, names, strict=True)]
+    if args.out is not None:
+        out = Path(args.out)
+        if out.exists():
+            raise FileExistsError(f"--out {out} exists; give a new folder (reports are never overwritten)")
+        dirs = [out] if len(specs) == 1 else [out / _safe_name(n) for n in names]
+    else:
+        dirs = [default_out_dir(n, sc.name, args.seed) for n in names]
+    convergence: list[int | None] = []
+    for s in specs:
+        log = s.source.parent / "episodes.csv" if s.source is not None else None
+        c = None
+        if log is not None and log.is_file():
+            try:
+                c = convergence_from_log(log)
+            except ValueError as e:
+                print(f"plume-rl: warning: no convergent episode for '{s.name}': {e}", file=sys.stderr)
+        convergence.append(c)
+    prepared = [
+        prepare_evaluation(
+            s,
+            args.scenario,
+            episodes=args.episodes,
+            seed=args.seed,
+            num_envs=args.num_envs,
+            device=args.device,
+            overrides=overrides,
+        )
+        for s in specs
+    ]
+
+    reports = []
+    for prep, d, c in zip(prepared, dirs, convergence, strict=True):
+        report = dataclasses.replace(prep.run(progress=args.progress), convergent_episode=c)
+        write_report(report, d)
+        s = report.summary
+        print(
+            f"{report.policy}: {report.episodes} episodes in {report.wall_time_s:.1f} s, "
+            f"success {s['success_rate']:.1%}; wrote {d}",
+            file=sys.stderr,
+        )
+        reports.append(report)
+    table = markdown_table(reports)
+    if args.out is not None and len(reports) > 1:
+        (Path(args.out) / "table.md").write_text(table)
+    print(
+        f"Scenario '{sc.name}', evaluation seed {args.seed}, {args.episodes} episodes "
+        f"({args.num_envs} parallel vehicles)\n"
+    )
+    print(table, end="")
+    return 0
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
     run = sub.add_parser("run", help="roll out a baseline policy and print the episode outcomes")
     run.add_argument("--scenario", default="paper", help="built-in name or YAML path (default: paper)")
     run.add_argument("--policy", choices=["upflow", "random"], default="upflow")
@@ -70,9 +205,50 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, default=0)
     run.set_defaults(func=_run)
 
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    from plume_rl.policies.registry import POLICY_FILE, POLICY_NAMES
+
+    ev = sub.add_parser(
+        "evaluate",
+        help="evaluate policies on fixed episodes and print Table I's metrics side by side",
+        description="Evaluates each POLICY on the same fixed episodes (see docs/evaluation.md), prints a Markdown "
+        "table with one column per policy, and writes summary.json and episodes.csv per policy.",
+    )
+    ev.add_argument(
+        "policies",
+        nargs="+",
+        metavar="POLICY",
+        help=f"a built-in policy ({', '.join(POLICY_NAMES)}), a policy file, or a run folder with {POLICY_FILE}",
+    )
+    ev.add_argument("--scenario", default="paper", help="built-in name or YAML path (default: paper)")
+    ev.add_argument("--episodes", type=int, default=1000, help="episodes per policy (default: 1000)")
+    ev.add_argument("--seed", type=int, default=0, help="evaluation seed, 0 <= S < 2**20 (default: 0)")
+    ev.add_argument("--num-envs", type=int, default=64, help="parallel vehicles per wave (default: 64)")
+    ev.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    ev.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value, e.g. --set max_steps=200 --set flow.speed=0.5 (repeatable)",
+    )
+    ev.add_argument(
+        "--out",
+        default=None,
+        help="report folder (must not exist; with several policies, one sub-folder per policy); default "
+        "runs/eval/<policy>-<scenario>-seed<S>, suffixed -1, -2, ... if taken",
+    )
+    ev.add_argument("--progress", action="store_true", help="print a line per wave on stderr")
+    ev.set_defaults(func=_evaluate)
+
+
+def _add_scenarios(sub: argparse._SubParsersAction) -> None:
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=_scenarios)
 
+
+def _add_record(sub: argparse._SubParsersAction) -> None:
     rec = sub.add_parser("record", help="record the simulated plume (concentration and flow) to an .npz file")
     rec.add_argument("--scenario", default="paper")
     rec.add_argument("--steps", type=int, default=300)
@@ -80,13 +256,26 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--out", required=True, help="destination .npz (must not exist)")
     rec.set_defaults(func=_record)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``plume-rl``: one ``_add_<name>`` call per subcommand."""
+    parser = argparse.ArgumentParser(prog="plume-rl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    _add_run(sub)
+    _add_evaluate(sub)
+    _add_scenarios(sub)
+    _add_record(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``plume-rl`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse has printed its message; return its code so that callers see it too
+        return e.code if isinstance(e.code, int) else 2
     try:
         return args.func(args)
     except (ValueError, FileNotFoundError, FileExistsError) as e:
