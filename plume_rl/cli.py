@@ -196,6 +196,54 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demos(args: argparse.Namespace) -> int:
+    from plume_rl.demos import collect_demonstrations
+    from plume_rl.evaluation import check_training_seed
+    from plume_rl.policies.registry import resolve_policy
+
+    check_training_seed(args.seed)  # demonstrations are training data: never on evaluation episodes
+    spec = resolve_policy(args.expert, seed=args.seed)
+    info = collect_demonstrations(
+        spec.build,
+        args.scenario,
+        args.out,
+        episodes=args.episodes,
+        seed=args.seed,
+        num_envs=args.num_envs,
+        history=args.history,
+        only_successful=args.only_successful,
+        overrides=_parse_overrides(args.set),
+        expert_name=spec.name,
+        progress=args.progress,
+    )
+    print(
+        f"wrote {info.path}: {info.episodes} episodes ({info.steps} transitions, "
+        f"ids {info.id_range[0]}..{info.id_range[1]}) of {info.episodes_run} run by '{spec.name}', "
+        f"success rate {info.success_rate:.1%}"
+    )
+    return 0
+
+
+def _add_demos(sub: argparse._SubParsersAction) -> None:
+    from plume_rl.policies.registry import POLICY_NAMES
+
+    de = sub.add_parser(
+        "demos",
+        help="roll out an expert and write its episodes into replay-buffer storage (docs/demonstrations.md)",
+    )
+    de.add_argument("expert", nargs="?", default="dp", help=f"policy: {', '.join(POLICY_NAMES)} or a policy file")
+    de.add_argument("--scenario", default="paper", help="built-in name or YAML path (default: paper)")
+    de.add_argument("--episodes", type=int, default=200)
+    de.add_argument("--seed", type=int, default=0, help="training-side seed (< 2**40)")
+    de.add_argument("--num-envs", type=int, default=64)
+    de.add_argument("--history", type=int, default=0, help="(o, a) pairs in the history entry (0: none)")
+    de.add_argument("--only-successful", action="store_true", help="keep only episodes that found the source")
+    de.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario value")
+    de.add_argument("--out", required=True, help="destination folder (must not exist)")
+    de.add_argument("--progress", action="store_true")
+    de.set_defaults(func=_demos)
+
+
 def _add_run(sub: argparse._SubParsersAction) -> None:
     run = sub.add_parser("run", help="roll out a baseline policy and print the episode outcomes")
     run.add_argument("--scenario", default="paper", help="built-in name or YAML path (default: paper)")
@@ -266,6 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_evaluate(sub)
     _add_scenarios(sub)
     _add_record(sub)
+    _add_demos(sub)
     return parser
 
 

@@ -341,3 +341,22 @@ def test_dp_expert_demonstrations(tmp_path):
     assert [r[0] for r in _runs(data["episode"])] == [-1, -2, -3, -4]
     assert torch.isfinite(data["action"]).all() and (data["action"].abs() <= math.pi + 1e-5).all()
     assert os.path.isdir(tmp_path / "dp" / "storage")
+
+
+def test_demos_cli(tmp_path, capsys):
+    from plume_rl.cli import main
+
+    out = tmp_path / "cli-demos"
+    args = ["demos", "upflow", "--scenario", "steady", "--episodes", "4", "--num-envs", "4"]
+    args += ["--set", "max_steps=40", "--set", "plume.spin_up=20", "--out", str(out)]
+    assert main(args) == 0
+    assert "4 episodes" in capsys.readouterr().out
+    rb, meta = load_demonstrations(out)
+    assert meta["episodes"] == 4 and len(rb) == meta["steps"]
+    assert main(args) == 2  # never overwritten
+    assert "exists" in capsys.readouterr().err
+    # demonstrations are training data: evaluation seeds are refused
+    assert main(["demos", "upflow", "--seed", str(1 << 40), "--out", str(tmp_path / "x")]) == 2
+    assert "seed" in capsys.readouterr().err
+    assert main(["demos", "no-such-expert", "--out", str(tmp_path / "y")]) == 2
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

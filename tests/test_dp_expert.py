@@ -279,3 +279,12 @@ def test_dp_expert_rejects_bad_options():
         DPExpert(env, target="beta")
     with pytest.raises(ValueError, match="diffusivity"):
         DPExpert(env, diffusivity=-1.0)
+
+
+def test_registry_dp_paper_is_the_paper_config():
+    from plume_rl.policies import registry
+    from plume_rl.policies.dp_expert import PAPER_CONFIG
+
+    module, cls, kwargs = registry._BUILTINS["dp-paper"]
+    assert (module, cls) == ("plume_rl.policies.dp_expert", "DPExpert")
+    assert {k: v for k, v in kwargs.items() if k != "env"} == PAPER_CONFIG

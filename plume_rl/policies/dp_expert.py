@@ -40,7 +40,14 @@ from torchrl.envs import EnvBase
 from plume_rl.policies.base import PlumePolicy, heading_towards
 from plume_rl.policies.blocks import BlockGrid, apply_backward, apply_forward, dense_transition, transition_stencil
 
-__all__ = ["DPExpert", "DenseHMMSourceMap", "HMMSourceMap", "MeasuredFlowMap", "update_source_probability"]
+__all__ = [
+    "PAPER_CONFIG",
+    "DPExpert",
+    "DenseHMMSourceMap",
+    "HMMSourceMap",
+    "MeasuredFlowMap",
+    "update_source_probability",
+]
 
 
 def update_source_probability(
@@ -310,6 +317,16 @@ class MeasuredFlowMap:
         return (self.usum + w0 * mean) / (self.wsum + w0).unsqueeze(-1)
 
 
+#: :class:`DPExpert` keyword arguments for Algorithm 1 as printed in the paper (registry name ``dp-paper``).
+PAPER_CONFIG: dict[str, object] = {
+    "update": "paper",
+    "target": "alpha",
+    "search_update": False,
+    "epsilon_d": 0.5,
+    "epsilon_nd": 0.05,
+}
+
+
 class DPExpert(PlumePolicy):
     """Algorithm 1 as a policy: update the source-likelihood maps, head for ``argmax α``.
 
@@ -334,12 +351,18 @@ class DPExpert(PlumePolicy):
         search_update: Use the information in *not* having found the source (an addition to the paper, see below).
         dense: Use :class:`DenseHMMSourceMap` (reference, slow).
 
-    **Not found here.** The episode ends when the vehicle passes within ``success_radius`` ``r`` of the source, so every
-    step that does not end it says that the source is not in the swath just swept, of area about ``2 r v dt``. With
-    ``search_update`` (default) the vehicle's block has ``π_k`` scaled by ``1 - 2 r v dt / (dx dy)`` every step.
-    Without it, eq. 13 gives the vehicle's own block the largest share of ``β`` on every detection, so the vehicle
-    parks in the first block where it detects (the behaviour behind the paper's 13 % success rate); with it, the
-    vehicle moves on up the plume.
+    **Two configurations.** :data:`PAPER_CONFIG` is Algorithm 1 as printed: eq. 15 as the ``π`` update and
+    ``argmax α`` as the target. On ``paper`` it parks the vehicle: eq. 13 gives the vehicle's own block the largest
+    share of ``β`` on every detection, and ``α``, the time-averaged spread of ``π`` downstream, peaks where the
+    vehicle already is (the paper reports 13 % success; the numbers here are in ``docs/baselines.md``). The defaults
+    (registry name ``dp``) keep the maps, ``A(t)``, ``α``, ``Φ``, ``Ψ`` and ``β`` of Section IV and change three
+    things, each measured to matter:
+
+    * **not found here** (``search_update``): the episode ends when the vehicle passes within ``success_radius``
+      ``r`` of the source, so every step that does not end it says that the source is not in the swath just swept,
+      of area about ``2 r v dt``; the vehicle's block has ``π_k`` scaled by ``1 - 2 r v dt / (dx dy)``;
+    * the multiplicative ``bayes`` update of ``π`` (detections from different places intersect);
+    * the target ``argmax π`` (the most likely source block) instead of ``argmax α``.
     """
 
     def __init__(
@@ -350,14 +373,14 @@ class DPExpert(PlumePolicy):
         oracle_flow: bool = False,
         diffusivity: float = 0.5,
         horizon: int | None = None,
-        epsilon_d: float = 0.5,
-        epsilon_nd: float = 0.05,
+        epsilon_d: float = 0.05,
+        epsilon_nd: float = 0.005,
         prior: Literal["uniform", "source_box"] = "uniform",
         length_scale: float = 10.0,
         memory: float = 60.0,
         search_update: bool = True,
-        target: Literal["alpha", "pi"] = "alpha",
-        update: Literal["paper", "bayes"] = "paper",
+        target: Literal["alpha", "pi"] = "pi",
+        update: Literal["paper", "bayes"] = "bayes",
         dense: bool = False,
     ) -> None:
         super().__init__()

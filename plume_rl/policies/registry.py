@@ -32,6 +32,19 @@ _BUILTINS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "infotaxis": ("plume_rl.policies.infotaxis", "InfotaxisPolicy", {"env": "env"}),
     "dp": ("plume_rl.policies.dp_expert", "DPExpert", {"env": "env"}),
     "dp-oracle": ("plume_rl.policies.dp_expert", "DPExpert", {"env": "env", "oracle_flow": True}),
+    # Algorithm 1 as printed (plume_rl.policies.dp_expert.PAPER_CONFIG; a test keeps the two in step)
+    "dp-paper": (
+        "plume_rl.policies.dp_expert",
+        "DPExpert",
+        {
+            "env": "env",
+            "update": "paper",
+            "target": "alpha",
+            "search_update": False,
+            "epsilon_d": 0.5,
+            "epsilon_nd": 0.05,
+        },
+    ),
 }
 
 #: Names :func:`resolve_policy` knows; anything else is taken as a path.
