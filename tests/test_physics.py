@@ -280,7 +280,7 @@ def test_farrell_uniform_mean_flow_is_a_fixed_point():
 
 def test_farrell_shear_mode_decays_diffusively():
     # u = U0 + eps sin(pi y / L), v = 0: (u.grad)u = 0, so du/dt = Ky/2 d2u/dy2 and the mode decays as
-    # exp(-Ky/2 (pi/L)^2 t). FTCS on the 3-point Laplacian gives exactly (1 - h Ky/2 lam)^n with
+    # exp(-Ky/2 (pi/L)^2 t). the explicit 3-point Laplacian gives exactly (1 - h Ky/2 lam)^n with
     # lam = 2 (1 - cos(pi dy / L)) / dy^2. The x edges (value U0) are 50 m from the middle column, out of reach of
     # advection (U0 t = 5 m) and x-diffusion (sqrt(Kx t) ~ 1 m) in the 10 s checked.
     u0, eps, length, ky, kx = 0.5, 0.1, 10.0, 2.0, 0.1
@@ -321,8 +321,8 @@ def test_farrell_shear_mode_decays_diffusively():
 
 
 def test_farrell_2d_diffusion_mode_amplification_at_stability_limit():
-    # No mean flow, no noise: FTCS on u = eps sin(p pi i/(nx-1)) sin(q pi j/(ny-1)) (zero on all edges) multiplies it
-    # by G = 1 - h (Dx lam_x + Dy lam_y), lam = 2(1 - cos(.))/d^2, per step; at the stability limit
+    # No mean flow, no noise: the explicit scheme on u = eps sin(p pi i/(nx-1)) sin(q pi j/(ny-1)) (zero on all
+    # edges) multiplies it by G = 1 - h (Dx lam_x + Dy lam_y), lam = 2(1 - cos(.))/d^2, per step; at the stability limit
     # h = 1 / (2 (Dx/dx^2 + Dy/dy^2)) the highest mode has |G| < 1 (but close to it).
     flow = FarrellFlow(
         region=Rect(0.0, 10.0, 0.0, 5.0),
@@ -366,9 +366,7 @@ def test_stability_guard():
     )
     (dx, dy), (d_x, d_y) = flow.spacing, (1.0, 1.0)
     u_max = 1.0 + 4 * noise.stationary_std()
-    expected = min(
-        1.0 / (2 * (d_x / dx**2 + d_y / dy**2)), 2 * min(d_x, d_y) / u_max**2, 1.0 / (u_max * (1 / dx + 1 / dy))
-    )
+    expected = 1.0 / (u_max / dx + u_max / dy + 2 * d_x / dx**2 + 2 * d_y / dy**2)  # monotone upwind scheme
     limit = flow.stable_time_step()
     assert limit == pytest.approx(expected)
     flow.check_time_step(3 * limit * 0.999)  # h = dt / substeps just below the limit: passes
@@ -382,6 +380,32 @@ def test_stability_guard():
     state = one.init(2, generator=g, device=CPU)
     with pytest.raises(ValueError, match="stability"):
         one.step(state, 1.5 * limit, generator=g)
+
+
+def test_farrell_scheme_obeys_the_maximum_principle_on_meander():
+    # The upwind scheme is monotone under the guard: every new interior value is a convex combination of old values,
+    # so no component leaves [min, max] of the old field and the new boundary. Central advection broke this on
+    # 'meander' (cell Peclet |u| dx / D ~ 10) and blew up after ~50 s. One sub-step per call, so the boundary the
+    # step used is the new state's edge.
+    import dataclasses
+
+    from plume_rl.envs.scenario import build_plume_model, load_scenario
+
+    flow = build_plume_model(load_scenario("meander")).flow
+    h = flow.substep(1.0)
+    one = dataclasses.replace(flow, substeps=1)
+    g = gen(21)
+    state = one.init(32, generator=g, device=CPU)
+    for _ in range(6 * 300):
+        old = state["uv"]
+        state = one.step(state, h, generator=g)
+        new = state["uv"]
+        edge = torch.cat([new[..., 0, :], new[..., -1, :], new[..., :, 0], new[..., :, -1]], dim=-1)  # (B, 2, E)
+        hi = torch.maximum(old.flatten(2).amax(-1), edge.amax(-1))
+        lo = torch.minimum(old.flatten(2).amin(-1), edge.amin(-1))
+        inner = new[..., 1:-1, 1:-1].flatten(2)
+        assert (inner.amax(-1) <= hi + 1e-5).all() and (inner.amin(-1) >= lo - 1e-5).all()
+    assert torch.isfinite(state["uv"]).all()
 
 
 @pytest.mark.parametrize("diffusivity", [(0.0, 2.0), (2.0, 0.0), (0.0, 0.0)], ids=["Kx=0", "Ky=0", "both=0"])

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 
-from plume_rl.physics.flow import FarrellFlow, Flow, fast_tensordict, ftcs_substep_fused
+from plume_rl.physics.flow import FarrellFlow, Flow, fast_tensordict, upwind_substep_fused
 from plume_rl.physics.grid import Rect, cell_table, interpolate_cells
 
 __all__ = ["FilamentParams", "FilamentPlume", "gaussian_concentration"]
@@ -365,9 +365,9 @@ def _dynamic_batch(*tensors: torch.Tensor | None) -> None:
 def _compiled_stencil(
     uv: torch.Tensor, boundary: torch.Tensor, ax: float, ay: float, bx: float, by: float
 ) -> torch.Tensor:
-    """The compiled FTCS sub-step of :class:`FarrellFlow` (see :func:`ftcs_substep_fused`), for any batch size."""
+    """The compiled sub-step of :class:`FarrellFlow` (see :func:`upwind_substep_fused`), for any batch size."""
     _dynamic_batch(uv, boundary)
-    return _compiled(ftcs_substep_fused)(uv, boundary, ax, ay, bx, by)
+    return _compiled(upwind_substep_fused)(uv, boundary, ax, ay, bx, by)
 
 
 class FilamentPlume:
@@ -382,7 +382,7 @@ class FilamentPlume:
         region: The simulation region; filaments that leave it (plus a margin) are switched off.
         spin_up: How long a new plume runs before it is handed out by :meth:`reset` (s).
         compile: Run the per-filament work of :meth:`step` (and the dense :meth:`concentration`), and the Farrell
-            flow's FTCS sub-step, as kernels compiled by ``torch.compile`` (one fused loop each), for batches of at
+            flow's sub-step, as kernels compiled by ``torch.compile`` (one fused loop each), for batches of at
             least two plumes and :attr:`compile_min_slots` slots; single plumes stay eager. The batch size is
             symbolic, so partial resets' sub-batches reuse the compiled graphs. The first call of each kernel
             compiles it (10-30 s on 2 cores; cached on disk by inductor afterwards). Results agree with the eager

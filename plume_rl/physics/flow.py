@@ -11,9 +11,12 @@ a pure ``step(state, dt, generator=...)``. Two simulated flows live here:
   .. math:: \\partial_t \\mathbf{u} = -(\\mathbf{u}\\cdot\\nabla)\\mathbf{u}
             + \\tfrac12 K_x \\partial_x^2 \\mathbf{u} + \\tfrac12 K_y \\partial_y^2 \\mathbf{u}
 
-  with explicit Euler steps and central differences; the boundary values are the mean flow plus coloured noise at
-  the four corners, interpolated linearly along the edges. The field so varies in space and time and the plume
-  meanders.
+  with explicit Euler steps, first-order upwind differences for the advection and central differences for the
+  diffusion; the boundary values are the mean flow plus coloured noise at the four corners, interpolated linearly
+  along the edges. The field so varies in space and time and the plume meanders. Upwind advection keeps the scheme
+  monotone (a discrete maximum principle: the field never exceeds its boundary values) under the time-step limit of
+  :meth:`FarrellFlow.stable_time_step`; central advection is not, and blows up once the cell Péclet number
+  ``|u| dx / D`` passes 2 (it did on the ``meander`` scenario).
 
 The recorded flow (replayed from a file) lives in :mod:`plume_rl.physics.recorded`.
 """
@@ -38,8 +41,8 @@ __all__ = [
     "draw_mean_velocity",
     "farrell_substeps",
     "fast_tensordict",
-    "ftcs_substep",
-    "ftcs_substep_fused",
+    "upwind_substep",
+    "upwind_substep_fused",
 ]
 
 
@@ -134,7 +137,7 @@ def farrell_substeps(
     h: float,
     stencil: Callable[..., torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The pure core of :meth:`FarrellFlow.step`: ``xi.shape[0]`` sub-steps of corner noise and FTCS.
+    """The pure core of :meth:`FarrellFlow.step`: ``xi.shape[0]`` sub-steps of corner noise and the upwind scheme.
 
     Args:
         mean: Mean flows (m/s), shape ``(B, 2)``.
@@ -142,14 +145,14 @@ def farrell_substeps(
         uv: Grid velocity, shape ``(B, 2, ny, nx)``.
         xi: Unit normals driving the noise, shape ``(S, B, 2, 4)``.
         blend: Corner-blend weights, shape ``(4, ny * nx)``.
-        ax: FTCS coefficient ``h Kx / (2 dx²)`` (see :meth:`FarrellFlow.coefficients`).
-        ay: FTCS coefficient ``h Ky / (2 dy²)``.
-        bx: FTCS coefficient ``h / (2 dx)``.
-        by: FTCS coefficient ``h / (2 dy)``.
+        ax: Coefficient ``h Kx / (2 dx²)`` (see :meth:`FarrellFlow.coefficients`).
+        ay: Coefficient ``h Ky / (2 dy²)``.
+        bx: Coefficient ``h / (2 dx)``.
+        by: Coefficient ``h / (2 dy)``.
         corner_noise: The corner noise's model; its :meth:`ColouredNoise.advance` is the update.
         h: Sub-step (s).
-        stencil: The FTCS sub-step ``stencil(uv, boundary, ax, ay, bx, by) -> uv``; default :func:`ftcs_substep`
-            (eager, in place into ``boundary``); :func:`ftcs_substep_fused` is the one to ``torch.compile``.
+        stencil: The sub-step ``stencil(uv, boundary, ax, ay, bx, by) -> uv``; default :func:`upwind_substep`
+            (eager, in place into ``boundary``); :func:`upwind_substep_fused` is the one to ``torch.compile``.
 
     Returns:
         The new ``noise`` and ``uv``.
@@ -165,39 +168,47 @@ def farrell_substeps(
     bnd = torch.matmul(corners, blend).view(steps, b, c, ny, nx)  # every sub-step's boundary blend over the grid
     if stencil is None:
         for k in range(steps):
-            uv = ftcs_substep(uv, bnd[k], ax, ay, bx, by)
+            uv = upwind_substep(uv, bnd[k], ax, ay, bx, by)
         return noise, uv.clone()  # not a view into the stacked boundaries (keeps the state small)
     for k in range(steps):
         uv = stencil(uv, bnd[k].contiguous() if k else bnd[k], ax, ay, bx, by)
     return noise, uv
 
 
-def ftcs_substep(uv: torch.Tensor, boundary: torch.Tensor, ax: float, ay: float, bx: float, by: float) -> torch.Tensor:
-    """One FTCS sub-step of the grid velocity, written into the interior of ``boundary`` (returned).
+def upwind_substep(
+    uv: torch.Tensor, boundary: torch.Tensor, ax: float, ay: float, bx: float, by: float
+) -> torch.Tensor:
+    """One explicit sub-step of the grid velocity, written into the interior of ``boundary`` (returned).
 
-    ``c' = c + ax (E + W - 2c) + ay (N + S - 2c) - bx u (E - W) - by v (N - S)`` on the interior nodes, the
-    boundary nodes taken from ``boundary`` (the corner blend). Eager formulation: strided views and in-place ops.
+    ``c' = c + (ax + bx |u|) (E + W - 2c) + (ay + by |v|) (N + S - 2c) - bx u (E - W) - by v (N - S)`` on the
+    interior nodes: central diffusion and first-order upwind advection, written as central advection plus the
+    upwind scheme's own diffusion ``|u| dx / 2``. The boundary nodes are taken from ``boundary`` (the corner blend).
+    Eager formulation: strided views and in-place ops.
     """
     uv = uv.contiguous()
     ctr, east, west = _shift(uv, 0, 0), _shift(uv, 0, 1), _shift(uv, 0, -1)
     north, south = _shift(uv, 1, 0), _shift(uv, -1, 0)
-    inner = torch.add(ctr, torch.sub(east + west, ctr, alpha=2.0), alpha=ax)
-    inner = inner.add_(torch.sub(north + south, ctr, alpha=2.0), alpha=ay)
-    inner = inner.addcmul_(_shift(uv, 0, 0, channel=0), east - west, value=-bx)
-    inner = inner.addcmul_(_shift(uv, 0, 0, channel=1), north - south, value=-by)
+    u, v = _shift(uv, 0, 0, channel=0), _shift(uv, 0, 0, channel=1)
+    lap_x = torch.sub(east + west, ctr, alpha=2.0)
+    lap_y = torch.sub(north + south, ctr, alpha=2.0)
+    inner = torch.add(ctr, lap_x, alpha=ax).add_(lap_y, alpha=ay)
+    inner = inner.addcmul_(u.abs(), lap_x, value=bx).addcmul_(v.abs(), lap_y, value=by)
+    inner = inner.addcmul_(u, east - west, value=-bx).addcmul_(v, north - south, value=-by)
     _shift(boundary, 0, 0).copy_(inner)
     return boundary
 
 
-def ftcs_substep_fused(
+def upwind_substep_fused(
     uv: torch.Tensor, boundary: torch.Tensor, ax: float, ay: float, bx: float, by: float
 ) -> torch.Tensor:
-    """:func:`ftcs_substep` as a pure function for ``torch.compile`` (one fused loop; a new tensor, same arithmetic)."""
+    """:func:`upwind_substep` as a pure function for ``torch.compile`` (one fused loop, a new tensor, same maths)."""
     ctr = uv[:, :, 1:-1, 1:-1]
     east, west = uv[:, :, 1:-1, 2:], uv[:, :, 1:-1, :-2]
     north, south = uv[:, :, 2:, 1:-1], uv[:, :, :-2, 1:-1]
-    inner = ctr + ax * ((east + west) - 2.0 * ctr) + ay * ((north + south) - 2.0 * ctr)
-    inner = inner - bx * uv[:, 0:1, 1:-1, 1:-1] * (east - west) - by * uv[:, 1:2, 1:-1, 1:-1] * (north - south)
+    u, v = uv[:, 0:1, 1:-1, 1:-1], uv[:, 1:2, 1:-1, 1:-1]
+    lap_x, lap_y = (east + west) - 2.0 * ctr, (north + south) - 2.0 * ctr
+    inner = ctr + (ax + bx * u.abs()) * lap_x + (ay + by * v.abs()) * lap_y
+    inner = inner - bx * u * (east - west) - by * v * (north - south)
     mid = torch.cat([boundary[:, :, 1:-1, :1], inner, boundary[:, :, 1:-1, -1:]], dim=3)
     return torch.cat([boundary[:, :, :1], mid, boundary[:, :, -1:]], dim=2)
 
@@ -280,11 +291,11 @@ class FarrellFlow:
     def stable_time_step(self) -> float:
         """Largest explicit Euler sub-step (s) the scheme tolerates.
 
-        The scheme is forward-time, centred-space (FTCS) for ``∂u/∂t = -(u·∇)u + D_x ∂²u/∂x² + D_y ∂²u/∂y²`` with
-        ``D = K/2``. Its von Neumann limits are the diffusion limit ``2h (D_x/dx² + D_y/dy²) <= 1`` and the
-        advection limit ``h |u|² / min(D) <= 2`` (centred advection is only stabilised by diffusion), plus the CFL
-        condition ``h |u| (1/dx + 1/dy) <= 1``. ``|u|`` is bounded by the mean speed plus four standard deviations of
-        the corner noise.
+        The scheme (:func:`upwind_substep`) is forward Euler for ``∂u/∂t = -(u·∇)u + D_x ∂²u/∂x² + D_y ∂²u/∂y²``
+        with ``D = K/2``, central diffusion and first-order upwind advection. It is monotone, every new value a convex
+        combination of old ones (so bounded by the boundary values, and stable), when the centre weight stays
+        non-negative: ``h (|u|/dx + |v|/dy + 2 D_x/dx² + 2 D_y/dy²) <= 1``. ``|u|`` and ``|v|`` are bounded by the
+        mean speed plus four standard deviations of the corner noise.
 
         Returns:
             The sub-step limit (s).
@@ -292,11 +303,7 @@ class FarrellFlow:
         dx, dy = self.spacing
         d_x, d_y = (0.5 * k for k in self.diffusivity)
         u_max = self.speed + 4.0 * self.noise.stationary_std()
-        limits = [1.0 / (2.0 * (d_x / dx**2 + d_y / dy**2))]
-        if u_max > 0:
-            limits.append(2.0 * min(d_x, d_y) / u_max**2)
-            limits.append(1.0 / (u_max * (1.0 / dx + 1.0 / dy)))
-        return min(limits)
+        return 1.0 / (u_max / dx + u_max / dy + 2.0 * d_x / dx**2 + 2.0 * d_y / dy**2)
 
     def check_time_step(self, dt: float) -> None:
         """Raises ``ValueError`` if ``dt`` split into :attr:`substeps` violates :meth:`stable_time_step`."""
@@ -306,9 +313,9 @@ class FarrellFlow:
             need = math.ceil(dt / limit)
             raise ValueError(
                 f"FarrellFlow: time step dt={dt} s in {self.substeps} substep(s) gives h={h:.4g} s, above the "
-                f"explicit scheme's stability limit {limit:.4g} s (FTCS: h(Kx/dx²+Ky/dy²)<=1, h|u|²<=min(K), "
-                f"h|u|(1/dx+1/dy)<=1, with grid spacing {self.spacing} m and |u| <= mean + 4 noise std). "
-                f"Use substeps >= {need} or a smaller dt."
+                f"explicit scheme's stability limit {limit:.4g} s (monotone upwind scheme: "
+                f"h(|u|/dx+|u|/dy+Kx/dx²+Ky/dy²)<=1, with grid spacing {self.spacing} m and |u| <= mean + 4 noise "
+                f"std). Use substeps >= {need} or a smaller dt."
             )
 
     def init(self, batch: int, *, generator: torch.Generator, device: torch.device) -> TensorDict:
@@ -332,7 +339,7 @@ class FarrellFlow:
         generator: torch.Generator,
         stencil: Callable[..., torch.Tensor] | None = None,
     ) -> TensorDict:
-        """:meth:`step` with a replaceable FTCS sub-step (e.g. :func:`ftcs_substep_fused` under ``torch.compile``).
+        """:meth:`step` with a replaceable sub-step (e.g. :func:`upwind_substep_fused` under ``torch.compile``).
 
         The corner noise is drawn here, one ``(B, 2, 4)`` block per sub-step from ``generator`` (the same stream
         :meth:`ColouredNoise.step` would draw), and handed to :func:`farrell_substeps`.
@@ -363,11 +370,10 @@ class FarrellFlow:
         return ok
 
     def coefficients(self, h: float) -> dict[str, float]:
-        """Scalar coefficients of one FTCS sub-step of ``h`` seconds.
+        """Scalar coefficients of one sub-step of ``h`` seconds.
 
-        The interior update is ``c' = c + ax (E + W - 2c) + ay (N + S - 2c) - bx u (E - W) - by v (N - S)`` with
-        ``ax = h Kx / (2 dx²)``, ``ay = h Ky / (2 dy²)``, ``bx = h / (2 dx)``, ``by = h / (2 dy)``: the centred
-        differences of :meth:`stable_time_step`'s scheme, regrouped so that a uniform field is reproduced exactly.
+        The interior update is :func:`upwind_substep`'s, with ``ax = h Kx / (2 dx²)``, ``ay = h Ky / (2 dy²)``,
+        ``bx = h / (2 dx)``, ``by = h / (2 dy)``, regrouped so that a uniform field is reproduced exactly.
         """
         dx, dy = self.spacing
         kx, ky = self.diffusivity
