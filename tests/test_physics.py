@@ -382,6 +382,23 @@ def test_stability_guard():
         one.step(state, 1.5 * limit, generator=g)
 
 
+def test_fused_substep_equals_the_eager_substep():
+    from plume_rl.physics.flow import upwind_substep, upwind_substep_fused
+
+    g = gen(22)
+    uv = torch.randn(3, 2, 7, 9, generator=g)
+    bnd = torch.randn(3, 2, 7, 9, generator=g)
+    args = (0.05, 0.04, 0.1, 0.08)
+    fused = upwind_substep_fused(uv, bnd.clone(), *args)
+    torch.testing.assert_close(upwind_substep(uv, bnd.clone(), *args), fused)
+    # upwind form: on a 1-D profile with u > 0, advection reads only the upstream (west) neighbour
+    line = torch.zeros(1, 2, 3, 5)
+    line[:, 0] = 1.0
+    line[:, 0, 1, 3] = 2.0  # a bump east of the centre node (1, 2) must not reach it through advection
+    out = upwind_substep_fused(line, line.clone(), 0.0, 0.0, 0.1, 0.0)
+    assert out[0, 0, 1, 2] == 1.0 and out[0, 0, 1, 3] < 2.0
+
+
 def test_farrell_scheme_obeys_the_maximum_principle_on_meander():
     # The upwind scheme is monotone under the guard: every new interior value is a convex combination of old values,
     # so no component leaves [min, max] of the old field and the new boundary. Central advection broke this on
