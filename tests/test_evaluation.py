@@ -445,21 +445,13 @@ def test_registry_builtins():
         resolve_policy("nothere.pt")
 
 
-@pytest.mark.parametrize(
-    ("name", "module"),
-    [
-        ("surge-cast", "plume_rl.policies.surge_cast"),
-        ("infotaxis", "plume_rl.policies.infotaxis"),
-        ("dp", "plume_rl.policies.dp_expert"),
-        ("dp-oracle", "plume_rl.policies.dp_expert"),
-    ],
-)
-def test_registry_model_based(name, module):
-    pytest.importorskip(module)
-    from plume_rl import make_env
-    from plume_rl.transforms import standard_transforms
+@pytest.mark.parametrize("name", POLICY_NAMES)
+def test_every_builtin_policy_runs_through_the_evaluation_path(name):
+    from plume_rl.evaluation import evaluate
 
-    env = standard_transforms(make_env(SCENARIO, 2, spare_plumes=0, **OVER))
-    policy = resolve_policy(name).build(env)
-    td = env.step(policy(env.reset()))
-    assert td["action"].shape == (2, 1) and torch.isfinite(td["action"]).all()
+    report = evaluate(name, SCENARIO, episodes=4, seed=3, num_envs=4, overrides=OVER)
+    assert report.policy == name and len(report.records) == 4
+    s = report.summary
+    assert 0.0 <= s["success_rate"] <= 1.0
+    assert sum(s[f"frac_{o}"] for o in ("found", "lost", "out", "timeout")) == pytest.approx(1.0)
+    assert all(1 <= r.steps <= OVER["max_steps"] for r in report.records)
