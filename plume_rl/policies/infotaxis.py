@@ -93,7 +93,7 @@ class InfotaxisPolicy(PlumePolicy):
     before the first detection: from a flat prior, one-step-greedy infotaxis sweeps crosswind to one side and does not
     come back within ``lost_after``; once it has detected the plume it nearly always reaches the source. A step costs
     ``O(B · m · n_headings)``: ~60 ms for ``B = 64`` on one CPU thread with 50 × 50 blocks (~30 ms with 40 × 40, which
-    scored 0.70).
+    scored 0.70). (Tuning figures, on training seeds; the evaluation figures are in ``docs/baselines.md``.)
 
     Attributes:
         grid: The block grid of the posterior.

@@ -50,7 +50,8 @@ class SurgeCastPolicy(PlumePolicy):
     The defaults were tuned briefly on ``paper`` (64 envs, env seed 0, 128-256 episodes; every variant tried scored
     0.98-1.00, so they sit on a plateau): success 0.988 in 45 steps on average (``UpflowPolicy``: 0.20), 1.00 on
     ``steady`` (``UpflowPolicy``: 0.18). The cast's return to the last detection point is what turns overshoots of the
-    source into second passes over it.
+    source into second passes over it. (Tuning figures, on training seeds; the evaluation figures are in
+    ``docs/baselines.md``.)
 
     Args:
         env: The env the policy runs in (base env or a ``TransformedEnv`` around it); its scenario gives ``dt``.
