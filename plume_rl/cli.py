@@ -67,26 +67,10 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    """``KEY=VALUE`` items (dotted keys, YAML values) as nested scenario overrides."""
-    import yaml
+    """``--set KEY=VALUE`` items as nested scenario overrides."""
+    from plume_rl.config import parse_overrides
 
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep or not key.strip() or any(not p for p in key.strip().split(".")):
-            raise ValueError(f"--set {item!r}: expected KEY=VALUE, e.g. max_steps=200 or flow.speed=0.5")
-        try:
-            value = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            raise ValueError(f"--set {item!r}: the value is not valid YAML ({e})") from e
-        parts = key.strip().split(".")
-        node = out
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise ValueError(f"--set {item!r}: '{p}' is set both as a value and as a section")
-        node[parts[-1]] = value
-    return out
+    return parse_overrides(list(items), what="--set")
 
 
 def _check_device(name: str) -> None:

@@ -1,7 +1,8 @@
 """Typed loading of YAML files into dataclasses, with errors that name the key and the file.
 
 A schema is a (nested) frozen dataclass whose fields are annotated with ``bool``, ``int``, ``float``, ``str``,
-``tuple[float, float]``-style tuples, ``Literal[...]``, ``X | None`` or another dataclass. Unknown keys, wrong types
+``tuple[float, float]``-style tuples, ``Literal[...]``, ``X | None``, ``dict[str, Any]`` (a free-form mapping, passed
+through) or another dataclass. Unknown keys, wrong types
 and missing required keys are errors; ints are accepted where floats are expected (``1`` for ``1.0``), and strings
 that YAML 1.1 leaves unparsed such as ``1e-4`` are accepted as floats.
 """
@@ -17,7 +18,7 @@ from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
 import yaml
 
-__all__ = ["ConfigError", "from_dict", "load_yaml", "merge", "to_dict"]
+__all__ = ["ConfigError", "from_dict", "load_yaml", "merge", "parse_overrides", "to_dict"]
 
 T = TypeVar("T")
 
@@ -62,6 +63,10 @@ def _coerce(value: Any, tp: Any, path: str, source: str | None) -> Any:  # noqa:
         if len(value) != len(args):
             raise ConfigError(f"{_where(path, source)}: expected a list of {len(args)}, got {value!r}")
         return tuple(_coerce(v, a, f"{path}[{i}]", source) for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if tp is dict or origin is dict:  # a free-form mapping (e.g. scenario overrides), checked by whoever reads it
+        if not isinstance(value, dict):
+            raise ConfigError(f"{_where(path, source)}: expected a mapping, got {value!r}")
+        return dict(value)
     if tp is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{_where(path, source)}: expected true or false, got {value!r}")
@@ -159,3 +164,35 @@ def load_yaml(path: str | os.PathLike) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     return data
+
+
+def parse_overrides(items: list[str] | tuple[str, ...], *, what: str = "override") -> dict[str, Any]:
+    """``KEY=VALUE`` items (dotted keys, YAML values) as a nested mapping, e.g. ``optim.lr_actor=3e-4``.
+
+    Args:
+        items: The items, e.g. from the command line.
+        what: How errors name an item (e.g. ``--set``).
+
+    Raises:
+        ConfigError: On an item without ``=``, an empty key part, a key set both as a value and as a section, or a
+            value that is not valid YAML.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        parts = key.strip().split(".")
+        if not sep or any(not p for p in parts):
+            raise ConfigError(f"{what} {item!r}: expected KEY=VALUE, e.g. max_steps=200 or flow.speed=0.5")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{what} {item!r}: the value is not valid YAML ({e})") from e
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"{what} {item!r}: '{p}' is set both as a value and as a section")
+        if isinstance(node.get(parts[-1]), dict):
+            raise ConfigError(f"{what} {item!r}: '{parts[-1]}' is set both as a value and as a section")
+        node[parts[-1]] = value
+    return out

@@ -1,0 +1,409 @@
+"""The typed schema behind every training recipe (``recipes/*.yaml``), and its loader.
+
+A recipe names its algorithm and scenario and sets the hyper-parameters; :func:`load_recipe` reads it, applies
+``key=value`` overrides from the command line, and checks every key, type and value before anything runs: unknown
+keys, wrong types, impossible values (a negative learning rate, a batch larger than the buffer, ...), a scenario or
+demonstration folder that does not exist — each is a :class:`~plume_rl.config.ConfigError` (or
+``FileNotFoundError``) naming the dotted key and the file. The resolved config (:func:`~plume_rl.config.to_dict`) is
+saved with every run.
+
+The defaults are the paper's where it gives them (Section VI-A: ``lr_actor`` 1e-5, ``lr_critic`` 1e-4, γ 0.95,
+batches of 32 episodes; actor LSTM with two hidden layers, critic LSTM with three).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from plume_rl.config import ConfigError, from_dict, load_yaml, merge, parse_overrides
+
+__all__ = [
+    "ALGORITHMS",
+    "CollectorConfig",
+    "EnvConfig",
+    "EvalConfig",
+    "ExplorationConfig",
+    "ModelConfig",
+    "OptimConfig",
+    "PretrainConfig",
+    "RecipeConfig",
+    "ReplayConfig",
+    "available_recipes",
+    "load_recipe",
+    "recipe_dir",
+]
+
+#: Algorithms a recipe can name.
+ALGORITHMS: tuple[str, ...] = ("ddpg", "lstm_ddpg", "ppo", "lstm_ppo")
+
+
+def _positive(name: str, value: float) -> None:
+    if not value > 0:
+        raise ValueError(f"{name} must be > 0, got {value}")
+
+
+def _non_negative(name: str, value: float) -> None:
+    if value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The training env.
+
+    Attributes:
+        num_envs: Parallel vehicles ``B``.
+        history: ``(o, a)`` pairs in the ``history`` entry (the memoryless DDPG's input); 0 for none.
+        window: Steps over which the course feature is measured.
+        overrides: Scenario values to replace, e.g. ``{max_steps: 300}``.
+    """
+
+    num_envs: int = 16
+    history: int = 0
+    window: int = 5
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        _positive("num_envs", self.num_envs)
+        _non_negative("history", self.history)
+        _positive("window", self.window)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Network shapes.
+
+    Attributes:
+        hidden: Hidden widths of the MLP actor and critic (and of the heads on top of the LSTMs).
+        lstm_hidden: LSTM hidden size.
+        actor_layers: LSTM layers of the actor (paper: 2).
+        critic_layers: LSTM layers of the critic (paper: 3).
+    """
+
+    hidden: tuple[int, ...] = (256, 256)
+    lstm_hidden: int = 64
+    actor_layers: int = 2
+    critic_layers: int = 3
+
+    def __post_init__(self) -> None:
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden must be a non-empty list of positive widths, got {list(self.hidden)}")
+        _positive("lstm_hidden", self.lstm_hidden)
+        _positive("actor_layers", self.actor_layers)
+        _positive("critic_layers", self.critic_layers)
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Optimisation.
+
+    Attributes:
+        lr_actor: Adam learning rate of the actor (paper: 1e-5).
+        lr_critic: Adam learning rate of the critic (paper: 1e-4).
+        gamma: Discount (paper: 0.95).
+        tau: Soft target-update rate ``τ`` (DDPG).
+        batch_size: Sequences (recurrent) or transitions (MLP) per update (paper: 32 episodes).
+        updates_per_batch: Gradient updates per collected batch.
+        max_grad_norm: Gradient clipping norm.
+        clip_epsilon: PPO clip ``ε``.
+        gae_lambda: PPO GAE ``λ``.
+        entropy_coef: PPO entropy bonus.
+        ppo_epochs: PPO epochs over each batch.
+    """
+
+    lr_actor: float = 1e-5
+    lr_critic: float = 1e-4
+    gamma: float = 0.95
+    tau: float = 0.005
+    batch_size: int = 32
+    updates_per_batch: int = 1
+    max_grad_norm: float = 10.0
+    clip_epsilon: float = 0.2
+    gae_lambda: float = 0.95
+    entropy_coef: float = 1e-3
+    ppo_epochs: int = 4
+
+    def __post_init__(self) -> None:
+        for name in ("lr_actor", "lr_critic", "batch_size", "updates_per_batch", "max_grad_norm", "ppo_epochs"):
+            _positive(name, getattr(self, name))
+        for name in ("gamma", "gae_lambda"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if not 0 < self.clip_epsilon < 1:
+            raise ValueError(f"clip_epsilon must be in (0, 1), got {self.clip_epsilon}")
+        _non_negative("entropy_coef", self.entropy_coef)
+
+
+@dataclass(frozen=True)
+class CollectorConfig:
+    """Data collection and the training budget (whichever limit comes first ends training).
+
+    Attributes:
+        frames_per_batch: Env steps (over all vehicles) per collected batch.
+        total_frames: Frame budget.
+        time_budget_min: Wall-clock budget (minutes); 0 for none.
+        init_random_frames: Frames collected with random actions before learning starts (DDPG).
+    """
+
+    frames_per_batch: int = 1024
+    total_frames: int = 200_000
+    time_budget_min: float = 0.0
+    init_random_frames: int = 0
+
+    def __post_init__(self) -> None:
+        _positive("frames_per_batch", self.frames_per_batch)
+        _positive("total_frames", self.total_frames)
+        _non_negative("time_budget_min", self.time_budget_min)
+        _non_negative("init_random_frames", self.init_random_frames)
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """The replay buffer (off-policy recipes).
+
+    Attributes:
+        capacity: Transitions kept.
+        slice_len: Length of the sequence slices sampled for recurrent training (``SliceSampler``).
+        prioritized: Prioritized replay (needs torchrl's compiled extension, i.e. torch 2.14.x).
+    """
+
+    capacity: int = 200_000
+    slice_len: int = 32
+    prioritized: bool = False
+
+    def __post_init__(self) -> None:
+        _positive("capacity", self.capacity)
+        _positive("slice_len", self.slice_len)
+
+
+@dataclass(frozen=True)
+class ExplorationConfig:
+    """Exploration noise of the deterministic actors.
+
+    Attributes:
+        kind: ``plume_epsilon`` (the paper's modified ε-greedy: no noise in the plume), ``gaussian`` or ``ou``.
+        sigma_init: Initial noise std (rad).
+        sigma_end: Final noise std (rad).
+        annealing_frames: Frames over which the noise anneals.
+        calm_after: ``plume_epsilon``: seconds without a detection after which noise is applied.
+    """
+
+    kind: Literal["plume_epsilon", "gaussian", "ou"] = "plume_epsilon"
+    sigma_init: float = 0.6
+    sigma_end: float = 0.1
+    annealing_frames: int = 100_000
+    calm_after: float = 5.0
+
+    def __post_init__(self) -> None:
+        _non_negative("sigma_init", self.sigma_init)
+        _non_negative("sigma_end", self.sigma_end)
+        _positive("annealing_frames", self.annealing_frames)
+        _non_negative("calm_after", self.calm_after)
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """Supervised pretraining from expert demonstrations (Section VI-D).
+
+    Attributes:
+        demos: A demonstration folder (``plume-rl demos``), or ``None`` for none; relative paths are taken from the
+            recipe file's folder first, then the working directory.
+        expert: Collect the demonstrations with this expert when ``demos`` is ``None`` and ``episodes > 0``.
+        episodes: Expert episodes to collect on the fly (0: none).
+        bc_steps: Behaviour-cloning updates of the actor before training.
+        critic_steps: TD updates of the critic on the expert data before training.
+        expert_fraction: Share of each training batch drawn from the expert data during the first frames.
+        expert_frames: Frames over which ``expert_fraction`` anneals to 0.
+    """
+
+    demos: str | None = None
+    expert: str = "dp"
+    episodes: int = 0
+    bc_steps: int = 0
+    critic_steps: int = 0
+    expert_fraction: float = 0.0
+    expert_frames: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "bc_steps", "critic_steps", "expert_frames"):
+            _non_negative(name, getattr(self, name))
+        if not 0 <= self.expert_fraction <= 1:
+            raise ValueError(f"expert_fraction must be in [0, 1], got {self.expert_fraction}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any expert data is used."""
+        return self.demos is not None or self.episodes > 0
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation during and after training (the protocol of :mod:`plume_rl.evaluation`).
+
+    Attributes:
+        episodes: Episodes of the final evaluation.
+        every_frames: Frames between intermediate evaluations (0: none).
+        interim_episodes: Episodes of each intermediate evaluation.
+        num_envs: Vehicles per evaluation wave.
+        seed: Evaluation seed (``0 <= seed < 2**20``).
+    """
+
+    episodes: int = 1000
+    every_frames: int = 0
+    interim_episodes: int = 100
+    num_envs: int = 100
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _positive("episodes", self.episodes)
+        _non_negative("every_frames", self.every_frames)
+        _positive("interim_episodes", self.interim_episodes)
+        _positive("num_envs", self.num_envs)
+        if not 0 <= self.seed < 1 << 20:
+            raise ValueError(f"seed must be in [0, 2**20), got {self.seed}")
+
+
+@dataclass(frozen=True)
+class RecipeConfig:
+    """One training recipe.
+
+    Attributes:
+        name: Recipe name (names the run folder).
+        algorithm: One of :data:`ALGORITHMS`.
+        scenario: A scenario name from ``envs/`` or a YAML path.
+        description: One line about the recipe.
+        seed: Training seed (must be below the evaluation seeds, ``< 2**40``).
+        device: Torch device.
+        env: The training env.
+        model: Network shapes.
+        optim: Optimisation.
+        collector: Collection and budget.
+        replay: The replay buffer.
+        exploration: Exploration noise.
+        pretrain: Supervised pretraining.
+        eval: Evaluation.
+        base_dir: Folder of the recipe file (set by the loader; relative paths are resolved from it).
+    """
+
+    name: str
+    algorithm: Literal["ddpg", "lstm_ddpg", "ppo", "lstm_ppo"]
+    scenario: str = "paper"
+    description: str = ""
+    seed: int = 0
+    device: str = "cpu"
+    env: EnvConfig = field(default_factory=EnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    base_dir: str = "."
+
+    def __post_init__(self) -> None:
+        if not self.name or any(c in self.name for c in "/\\"):
+            raise ValueError(f"name must be a non-empty file name, got {self.name!r}")
+        if not 0 <= self.seed < 1 << 40:
+            raise ValueError(f"seed must be in [0, 2**40) (evaluation seeds lie above), got {self.seed}")
+        if self.algorithm in ("ddpg", "lstm_ddpg") and self.optim.batch_size > self.replay.capacity:
+            raise ValueError(
+                f"optim.batch_size ({self.optim.batch_size}) is larger than replay.capacity ({self.replay.capacity})"
+            )
+        if self.algorithm in ("ppo", "lstm_ppo") and self.pretrain.critic_steps:
+            raise ValueError("pretrain.critic_steps applies to the DDPG recipes only (PPO has no Q critic)")
+
+    @property
+    def recurrent(self) -> bool:
+        """Whether the recipe trains LSTM networks."""
+        return self.algorithm.startswith("lstm_")
+
+    def demos_path(self) -> Path | None:
+        """The demonstration folder, resolved (``None`` when ``pretrain.demos`` is unset)."""
+        if self.pretrain.demos is None:
+            return None
+        p = Path(self.pretrain.demos)
+        if not p.is_absolute() and (Path(self.base_dir) / p).exists():
+            return Path(self.base_dir) / p
+        return p
+
+
+def recipe_dir() -> Path:
+    """The folder of the built-in recipes (the repository's ``recipes/``, linked into the package)."""
+    return Path(__file__).resolve().parent.parent / "recipes"
+
+
+def available_recipes() -> list[str]:
+    """Names of the built-in recipes."""
+    return sorted(p.stem for p in recipe_dir().glob("*.yaml"))
+
+
+def load_recipe(recipe: str | os.PathLike, overrides: list[str] | tuple[str, ...] = ()) -> RecipeConfig:
+    """Loads a recipe by built-in name or YAML path, applies overrides, and checks everything that can be checked.
+
+    Beyond the schema, it checks that the scenario exists and validates with ``env.overrides``, that the
+    demonstration folder exists when given, and that ``pretrain.expert`` is a known policy.
+
+    Args:
+        recipe: A built-in name (:func:`available_recipes`) or a path to a YAML file.
+        overrides: ``key=value`` items (:func:`plume_rl.config.parse_overrides`).
+
+    Returns:
+        The validated recipe.
+
+    Raises:
+        FileNotFoundError: If the recipe, the scenario or the demonstration folder does not exist.
+        ConfigError: On an unknown key, a wrong type or an impossible value; the message names the key and file.
+    """
+    text = str(recipe)
+    path = Path(text)
+    if path.suffix not in (".yaml", ".yml"):
+        path = recipe_dir() / f"{text}.yaml"
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"unknown recipe '{text}': not a built-in ({', '.join(available_recipes())}) and not a .yaml path"
+            )
+    data, source = load_yaml(path), str(path)
+    if "base_dir" in data:
+        raise ConfigError(f"'base_dir' in {source}: unknown key (it is set by the loader)")
+    if overrides:
+        data = merge(data, parse_overrides(overrides))
+        source = f"{source} (with overrides {list(overrides)})"
+    data["base_dir"] = str(path.resolve().parent)
+    cfg = from_dict(RecipeConfig, data, source=source)
+    _check_references(cfg, source)
+    return cfg
+
+
+def _check_references(cfg: RecipeConfig, source: str) -> None:
+    """Checks the scenario, the demonstrations and the expert that the recipe names."""
+    from plume_rl.envs.scenario import load_scenario
+    from plume_rl.policies.registry import POLICY_NAMES
+
+    scenario = cfg.scenario
+    if scenario.endswith((".yaml", ".yml")) and not Path(scenario).is_absolute():
+        local = Path(cfg.base_dir) / scenario
+        scenario = str(local) if local.is_file() else scenario
+    try:
+        sc = load_scenario(scenario, **cfg.env.overrides)
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"'scenario' in {source}: {e}") from None
+    except ConfigError as e:
+        raise ConfigError(f"'scenario' / 'env.overrides' in {source}: {e}") from None
+    if cfg.env.num_envs % sc.vehicles_per_plume:
+        raise ConfigError(
+            f"'env.num_envs' in {source}: {cfg.env.num_envs} is not a multiple of the scenario's vehicles_per_plume "
+            f"({sc.vehicles_per_plume})"
+        )
+    demos = cfg.demos_path()
+    if demos is not None and not (demos / "demos.json").is_file():
+        raise FileNotFoundError(f"'pretrain.demos' in {source}: no demonstration folder at {demos}")
+    if cfg.pretrain.episodes > 0 and cfg.pretrain.expert not in POLICY_NAMES:
+        raise ConfigError(
+            f"'pretrain.expert' in {source}: unknown policy {cfg.pretrain.expert!r}; one of {', '.join(POLICY_NAMES)}"
+        )

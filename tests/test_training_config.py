@@ -1,0 +1,78 @@
+"""The recipe schema: every built-in recipe loads; bad recipes fail before anything runs, naming the key and file."""
+
+import pytest
+
+from plume_rl.config import ConfigError, parse_overrides, to_dict
+from plume_rl.training.config import RecipeConfig, available_recipes, load_recipe
+
+
+def test_builtin_recipes_load_with_the_papers_defaults():
+    names = available_recipes()
+    assert set(names) >= {"ddpg", "lstm_ddpg", "lstm_ddpg_supervised", "ppo", "lstm_ppo"}
+    for name in names:
+        cfg = load_recipe(name)
+        assert isinstance(cfg, RecipeConfig) and cfg.name == name
+    paper = load_recipe("lstm_ddpg")
+    o = paper.optim
+    assert (o.lr_actor, o.lr_critic, o.gamma, o.batch_size) == (1e-5, 1e-4, 0.95, 32)
+    assert (paper.model.actor_layers, paper.model.critic_layers) == (2, 3) and paper.recurrent
+    sup = load_recipe("lstm_ddpg_supervised")
+    assert sup.pretrain.enabled and sup.pretrain.expert == "dp" and sup.pretrain.bc_steps > 0
+    assert not load_recipe("ddpg").recurrent and load_recipe("ddpg").env.history > 0
+
+
+def test_overrides_are_typed_and_nested():
+    cfg = load_recipe("lstm_ddpg", ["optim.lr_actor=3e-4", "env.num_envs=4", "env.overrides.max_steps=100"])
+    assert cfg.optim.lr_actor == 3e-4 and cfg.env.num_envs == 4 and cfg.env.overrides == {"max_steps": 100}
+    assert parse_overrides(["a.b=1", "a.c=[1, 2]", "d=x"]) == {"a": {"b": 1, "c": [1, 2]}, "d": "x"}
+    # the resolved config round-trips through plain data (it is saved with every run)
+    data = to_dict(cfg)
+    assert data["optim"]["lr_actor"] == 3e-4 and data["env"]["overrides"] == {"max_steps": 100}
+
+
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        (["optim.lr_actr=1e-3"], "optim.lr_actr"),  # unknown key, named with its section
+        (["colector.total_frames=5"], "colector"),
+        (["optim.lr_actor=fast"], "optim.lr_actor"),  # wrong type
+        (["optim.lr_actor=-1e-3"], "lr_actor must be > 0"),  # impossible value
+        (["optim.gamma=1.5"], "gamma must be in"),
+        (["optim.batch_size=500000"], "larger than replay.capacity"),
+        (["exploration.kind=boltzmann"], "exploration.kind"),
+        (["algorithm=sac"], "algorithm"),
+        (["seed=1099511627776"], "evaluation seeds"),
+        (["env.num_envs=0"], "num_envs must be > 0"),
+        (["env.overrides.max_stepz=3"], "max_stepz"),  # scenario overrides are checked against the scenario
+        (["pretrain.episodes=5", "pretrain.expert=oracle"], "pretrain.expert"),
+        (["optim"], "expected KEY=VALUE"),
+    ],
+)
+def test_bad_values_are_errors_naming_the_key(overrides, match):
+    with pytest.raises(ConfigError, match=match):
+        load_recipe("lstm_ddpg", overrides)
+
+
+def test_missing_files_are_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="unknown recipe 'nope'"):
+        load_recipe("nope")
+    with pytest.raises(FileNotFoundError, match="scenario"):
+        load_recipe("lstm_ddpg", ["scenario=atlantis"])
+    with pytest.raises(FileNotFoundError, match="pretrain.demos"):
+        load_recipe("lstm_ddpg_supervised", [f"pretrain.demos={tmp_path / 'no-demos'}"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nalgorithm: ddpg\noptim: {lr_actor: 1e-3, foo: 2}\n")
+    with pytest.raises(ConfigError, match=r"'optim.foo' in .*bad.yaml"):
+        load_recipe(bad)
+    missing = tmp_path / "missing.yaml"
+    missing.write_text("algorithm: ddpg\n")
+    with pytest.raises(ConfigError, match="'name'.*required"):
+        load_recipe(missing)
+
+
+def test_recipe_paths_resolve_from_the_recipe_folder(tmp_path):
+    (tmp_path / "demos").mkdir()
+    (tmp_path / "demos" / "demos.json").write_text("{}")
+    (tmp_path / "my.yaml").write_text("name: mine\nalgorithm: lstm_ddpg\npretrain: {demos: demos}\n")
+    cfg = load_recipe(tmp_path / "my.yaml")
+    assert cfg.demos_path() == tmp_path / "demos"
