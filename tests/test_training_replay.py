@@ -1,0 +1,63 @@
+"""Replay buffers of the recipes: transitions or slices, and run-wide unique trajectory ids across collectors."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from plume_rl.training.replay import TRAJ_KEY, TrajectoryIds, make_replay_buffer, prioritized_replay_available
+
+
+def _episodes(ids_and_lengths, key=TRAJ_KEY):
+    ids = torch.cat([torch.full((n,), i) for i, n in ids_and_lengths])
+    step = torch.cat([torch.arange(n) for _, n in ids_and_lengths])
+    return TensorDict({key: ids, "step": step, "obs": torch.randn(len(ids), 3)}, batch_size=[len(ids)])
+
+
+def test_transition_buffer_samples_transitions():
+    rb = make_replay_buffer(100, 16)
+    rb.extend(_episodes([(0, 30), (1, 30)]))
+    s = rb.sample()
+    assert s.batch_size == torch.Size([16]) and len(rb) == 60
+
+
+def test_slice_buffer_keeps_slices_inside_one_trajectory():
+    torch.manual_seed(0)
+    rb = make_replay_buffer(1000, 8, slice_len=10)
+    # expert episodes (negative ids) next to online ones (ids from 0), some shorter than a slice
+    rb.extend(_episodes([(-1, 25), (-2, 6), (0, 40), (1, 3), (2, 30)]))
+    for _ in range(20):
+        s = rb.sample()
+        assert s.numel() <= 80
+        ids, steps = s[TRAJ_KEY], s["step"]
+        # consecutive entries of one slice: same id, consecutive steps; a new slice starts where either breaks
+        starts = torch.ones_like(ids, dtype=torch.bool)
+        starts[1:] = (ids[1:] != ids[:-1]) | (steps[1:] != steps[:-1] + 1)
+        lengths = torch.diff(torch.cat([starts.nonzero().flatten(), torch.tensor([len(ids)])]))
+        assert (lengths <= 10).all()
+
+
+def test_trajectory_ids_stay_unique_across_collectors():
+    ids = TrajectoryIds()
+    first = TensorDict({("collector", "traj_ids"): torch.tensor([0, 0, 1, 2, 2])}, batch_size=[5])
+    assert ids.assign(first)[TRAJ_KEY].tolist() == [0, 0, 1, 2, 2]
+    state = ids.state_dict()
+    resumed = TrajectoryIds()
+    resumed.load_state_dict(state)
+    resumed.resume()  # a new collector counts from 0 again
+    second = TensorDict({("collector", "traj_ids"): torch.tensor([0, 1, 1])}, batch_size=[3])
+    assert resumed.assign(second)[TRAJ_KEY].tolist() == [3, 4, 4]
+    assert resumed.state_dict() == {"offset": 3, "max_id": 4}
+
+
+def test_bad_sizes_and_unavailable_prioritized_replay():
+    with pytest.raises(ValueError, match="capacity"):
+        make_replay_buffer(0, 4)
+    with pytest.raises(ValueError, match="slice_len"):
+        make_replay_buffer(10, 4, slice_len=0)
+    if prioritized_replay_available():
+        rb = make_replay_buffer(100, 4, prioritized=True)
+        rb.extend(_episodes([(0, 10)]))
+        assert rb.sample().numel() == 4
+    else:
+        with pytest.raises(RuntimeError, match="torch 2.14"):
+            make_replay_buffer(100, 4, prioritized=True)
