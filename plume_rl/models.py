@@ -1,0 +1,441 @@
+"""Network factories shared by the DDPG, recurrent DDPG and PPO recipes.
+
+Every factory returns a TorchRL / TensorDict module that reads and writes tensordict entries, so a recipe only picks
+the factory and its sizes. Actors write ``action``, the heading (rad) in ``[-π, π]`` (a ``π · tanh`` output layer, or
+a ``TanhNormal`` scaled to ``[-π, π]``); critics write ``state_action_value`` (Q, from the observation and
+``action``) and value networks ``state_value`` (V, for PPO).
+
+The recurrent factories (the paper's LSTM-based DPG, Section V-C and VI-A) are built on
+:class:`torchrl.modules.LSTMModule`: it zeroes its hidden state on the rows where ``is_init`` (written by
+``InitTracker``, part of :func:`plume_rl.transforms.standard_transforms`) is set, reads its state from
+``(rec_key, "h")`` / ``(rec_key, "c")`` and writes the next one to ``("next", rec_key, "h")`` /
+``("next", rec_key, "c")``. Each recurrent network has its own ``rec_key`` (``actor_rec``, ``critic_rec``,
+``value_rec``), so an actor and a critic never share a state. An env must carry the states: append the primers of
+:func:`make_primers` to it (``for p in make_primers(actor): env.append_transform(p)``). Inside a loss, or under
+``with set_recurrent_mode(True)``, the LSTMs process whole ``[B, T]`` sequences, split at every ``is_init``; each
+piece starts from the state *stored* at its first step (recurrent mode does not zero it: the primer's zeros at episode
+starts make this right, so keep the stored states in replay data).
+
+Typical use::
+
+    env = standard_transforms(make_env("paper", 16))
+    actor = lstm_actor(9)
+    critic = lstm_critic(9)
+    for primer in make_primers(actor, critic):
+        env.append_transform(primer)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import (
+    AddStateIndependentNormalScale,
+    NormalParamExtractor,
+    TensorDictModule,
+    TensorDictModuleBase,
+    TensorDictSequential,
+)
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.envs import EnvBase, TensorDictPrimer
+from torchrl.modules import (
+    MLP,
+    IndependentNormal,
+    LSTMModule,
+    ProbabilisticActor,
+    TanhModule,
+    TanhNormal,
+    ValueOperator,
+)
+
+__all__ = [
+    "ACTION_KEY",
+    "HEADING_HIGH",
+    "HEADING_LOW",
+    "input_dim",
+    "lstm_actor",
+    "lstm_critic",
+    "lstm_gaussian_actor",
+    "lstm_value",
+    "make_primers",
+    "mlp_actor",
+    "mlp_critic",
+    "mlp_gaussian_actor",
+    "mlp_value",
+]
+
+#: The action entry every actor writes: the heading (rad).
+ACTION_KEY = "action"
+#: Bounds of the heading written by the actors (rad).
+HEADING_LOW, HEADING_HIGH = -math.pi, math.pi
+
+#: One entry (a string, or a tuple as a nested key) or a *list* of entries, concatenated in that order.
+Keys = NestedKey | list[NestedKey]
+
+
+def _keys(in_key: Keys) -> list[NestedKey]:
+    """One key (a string or a nested-key tuple) or a list of keys, as a list."""
+    return list(in_key) if isinstance(in_key, list) else [in_key]
+
+
+def input_dim(env: EnvBase, in_key: Keys = "observation") -> int:
+    """The width of the input a network reading ``in_key`` (one key or several, concatenated) gets from ``env``.
+
+    Args:
+        env: The (transformed) env.
+        in_key: The observation entries the network reads.
+
+    Returns:
+        The sum of the entries' last dimensions.
+    """
+    spec = env.observation_spec
+    return sum(int(spec[k].shape[-1]) for k in _keys(in_key))
+
+
+def _mlp(in_dim: int, out_dim: int, hidden: Sequence[int], activation: type[nn.Module]) -> MLP:
+    return MLP(in_features=in_dim, out_features=out_dim, num_cells=list(hidden), activation_class=activation)
+
+
+def _heading_tanh(in_key: NestedKey, out_key: NestedKey = ACTION_KEY) -> TanhModule:
+    """Maps an unbounded pre-activation to a heading in ``[-π, π]`` (``π · tanh``)."""
+    return TanhModule(in_keys=[in_key], out_keys=[out_key], low=HEADING_LOW, high=HEADING_HIGH)
+
+
+def _lstm(
+    input_size: int, hidden_size: int, num_layers: int, in_key: NestedKey, out_key: NestedKey, rec_key: str
+) -> LSTMModule:
+    """An LSTMModule with its state under ``rec_key`` (``(rec_key, "h")``, ``(rec_key, "c")``)."""
+    h, c = (rec_key, "h"), (rec_key, "c")
+    return LSTMModule(
+        input_size=input_size,
+        hidden_size=hidden_size,
+        num_layers=num_layers,
+        in_keys=[in_key, h, c],
+        out_keys=[out_key, ("next", *h), ("next", *c)],
+    )
+
+
+def _probabilistic(
+    module: TensorDictModuleBase, *, distribution: str, in_keys: list[NestedKey] | None = None
+) -> ProbabilisticActor:
+    """Wraps a module writing ``loc`` / ``scale`` in a ``ProbabilisticActor`` (``action``, ``action_log_prob``)."""
+    if distribution == "tanh_normal":
+        dist_cls, dist_kwargs = TanhNormal, {"low": HEADING_LOW, "high": HEADING_HIGH, "tanh_loc": False}
+    elif distribution == "normal":
+        dist_cls, dist_kwargs = IndependentNormal, {"tanh_loc": False}
+    else:
+        raise ValueError(f"distribution must be 'tanh_normal' or 'normal', got {distribution!r}")
+    return ProbabilisticActor(
+        module,
+        in_keys=in_keys or ["loc", "scale"],
+        out_keys=[ACTION_KEY],
+        distribution_class=dist_cls,
+        distribution_kwargs=dist_kwargs,
+        return_log_prob=True,
+    )
+
+
+def _gaussian_head(
+    in_dim: int, hidden: Sequence[int], activation: type[nn.Module], scale_init: float, state_dependent_scale: bool
+) -> nn.Module:
+    """An MLP writing ``(loc, scale)``: a learned state-independent scale (as TorchRL's PPO), or a second head."""
+    if state_dependent_scale:
+        return nn.Sequential(_mlp(in_dim, 2, hidden, activation), NormalParamExtractor())
+    return nn.Sequential(
+        _mlp(in_dim, 1, hidden, activation),
+        AddStateIndependentNormalScale(1, scale_mapping="biased_softplus_1.0", init_value=scale_init),
+    )
+
+
+# --------------------------------------------------------------------------------------------------------- MLPs
+
+
+def mlp_actor(
+    obs_dim: int,
+    *,
+    in_key: Keys = "observation",
+    hidden: Sequence[int] = (256, 256),
+    activation: type[nn.Module] = nn.ReLU,
+) -> TensorDictSequential:
+    """A deterministic MLP actor (DDPG): ``action = π · tanh(MLP(obs))``.
+
+    Args:
+        obs_dim: Width of the input (the sum of the ``in_key`` entries' widths, see :func:`input_dim`).
+        in_key: The entry read, or a list of entries, concatenated, e.g. ``["observation", "history"]`` (a tuple
+            is one nested key).
+        hidden: Hidden layer widths.
+        activation: Hidden activation class.
+
+    Returns:
+        A module reading ``in_key`` and writing ``action_param`` (pre-activation) and ``action`` ``(*B, 1)``.
+    """
+    net = TensorDictModule(_mlp(obs_dim, 1, hidden, activation), in_keys=_keys(in_key), out_keys=["action_param"])
+    return TensorDictSequential(net, _heading_tanh("action_param"))
+
+
+def mlp_critic(
+    obs_dim: int,
+    *,
+    in_key: Keys = "observation",
+    hidden: Sequence[int] = (256, 256),
+    activation: type[nn.Module] = nn.ReLU,
+    action_key: NestedKey = ACTION_KEY,
+) -> ValueOperator:
+    """An MLP Q-function ``Q(obs, action)`` (DDPG).
+
+    Args:
+        obs_dim: Width of the observation input (without the action).
+        in_key: The observation entry (or entries).
+        hidden: Hidden layer widths.
+        activation: Hidden activation class.
+        action_key: The action entry (width 1).
+
+    Returns:
+        A ``ValueOperator`` reading ``(*in_key, action)`` and writing ``state_action_value`` ``(*B, 1)``.
+    """
+    keys = [*_keys(in_key), action_key]
+    return ValueOperator(_mlp(obs_dim + 1, 1, hidden, activation), in_keys=keys, out_keys=["state_action_value"])
+
+
+def mlp_value(
+    obs_dim: int,
+    *,
+    in_key: Keys = "observation",
+    hidden: Sequence[int] = (256, 256),
+    activation: type[nn.Module] = nn.Tanh,
+) -> ValueOperator:
+    """An MLP state-value function ``V(obs)`` (PPO).
+
+    Args:
+        obs_dim: Width of the input.
+        in_key: The entry (or entries) read.
+        hidden: Hidden layer widths.
+        activation: Hidden activation class.
+
+    Returns:
+        A ``ValueOperator`` writing ``state_value`` ``(*B, 1)``.
+    """
+    return ValueOperator(_mlp(obs_dim, 1, hidden, activation), in_keys=_keys(in_key), out_keys=["state_value"])
+
+
+def mlp_gaussian_actor(
+    obs_dim: int,
+    *,
+    in_key: Keys = "observation",
+    hidden: Sequence[int] = (256, 256),
+    activation: type[nn.Module] = nn.Tanh,
+    distribution: str = "tanh_normal",
+    scale_init: float = 1.0,
+    state_dependent_scale: bool = False,
+) -> ProbabilisticActor:
+    """A stochastic MLP actor (PPO).
+
+    Args:
+        obs_dim: Width of the input.
+        in_key: The entry (or entries) read.
+        hidden: Hidden layer widths.
+        activation: Hidden activation class.
+        distribution: ``"tanh_normal"`` (a ``TanhNormal`` scaled to ``[-π, π]``) or ``"normal"`` (an unbounded
+            ``IndependentNormal``; the env wraps the heading).
+        scale_init: Initial standard deviation (of the pre-tanh Gaussian for ``tanh_normal``).
+        state_dependent_scale: Predict the scale from the input instead of learning one free parameter.
+
+    Returns:
+        A ``ProbabilisticActor`` writing ``loc``, ``scale``, ``action`` ``(*B, 1)`` and ``action_log_prob``. Under
+        ``ExplorationType.DETERMINISTIC`` the action is the distribution's deterministic sample (mode / mean).
+    """
+    head = _gaussian_head(obs_dim, hidden, activation, scale_init, state_dependent_scale)
+    module = TensorDictModule(head, in_keys=_keys(in_key), out_keys=["loc", "scale"])
+    return _probabilistic(module, distribution=distribution)
+
+
+# --------------------------------------------------------------------------------------------------------- LSTMs
+
+
+def lstm_actor(
+    obs_dim: int,
+    *,
+    in_key: NestedKey = "observation",
+    hidden_size: int = 64,
+    num_layers: int = 2,
+    head: Sequence[int] = (64,),
+    activation: type[nn.Module] = nn.ReLU,
+    rec_key: str = "actor_rec",
+) -> TensorDictSequential:
+    """The paper's actor LSTM: an LSTM with ``num_layers`` (2) layers, then a nonlinear output layer to a heading.
+
+    Args:
+        obs_dim: Width of ``in_key``.
+        in_key: The observation entry.
+        hidden_size: LSTM hidden size.
+        num_layers: Stacked LSTM layers.
+        head: Hidden widths of the MLP between the LSTM and the ``π · tanh`` output.
+        activation: Activation of the head.
+        rec_key: Where the recurrent state lives: ``(rec_key, "h")``, ``(rec_key, "c")``, each
+            ``(*B, num_layers, hidden_size)``.
+
+    Returns:
+        A module reading ``in_key``, ``is_init`` and the state, writing ``actor_embed``, ``action_param``, ``action``
+        and ``("next", rec_key, "h" / "c")``.
+    """
+    embed = f"{rec_key.removesuffix('_rec')}_embed"
+    return TensorDictSequential(
+        _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
+        TensorDictModule(_mlp(hidden_size, 1, head, activation), in_keys=[embed], out_keys=["action_param"]),
+        _heading_tanh("action_param"),
+    )
+
+
+def lstm_critic(
+    obs_dim: int,
+    *,
+    in_key: NestedKey = "observation",
+    action_key: NestedKey = ACTION_KEY,
+    hidden_size: int = 64,
+    num_layers: int = 3,
+    head: Sequence[int] = (64,),
+    activation: type[nn.Module] = nn.ReLU,
+    rec_key: str = "critic_rec",
+) -> TensorDictSequential:
+    """The paper's critic LSTM: an LSTM with ``num_layers`` (3) layers over ``obs ⊕ action``, then a nonlinear layer.
+
+    During collection only the actor runs, so the stored critic state stays at the primer's zeros: in the loss (in
+    recurrent mode) the critic starts each sampled sequence from a zero state and unrolls along it.
+
+    Args:
+        obs_dim: Width of ``in_key`` (without the action).
+        in_key: The observation entry.
+        action_key: The action entry (width 1).
+        hidden_size: LSTM hidden size.
+        num_layers: Stacked LSTM layers.
+        head: Hidden widths of the MLP after the LSTM.
+        activation: Activation of the head.
+        rec_key: Where the recurrent state lives; must differ from the actor's.
+
+    Returns:
+        A module reading ``in_key``, ``action``, ``is_init`` and the state, writing ``critic_input``,
+        ``critic_embed``, ``state_action_value`` ``(*B, 1)`` and ``("next", rec_key, "h" / "c")``.
+    """
+    prefix = rec_key.removesuffix("_rec")
+    cat = TensorDictModule(_Cat(), in_keys=[in_key, action_key], out_keys=[f"{prefix}_input"])
+    return TensorDictSequential(
+        cat,
+        _lstm(obs_dim + 1, hidden_size, num_layers, f"{prefix}_input", f"{prefix}_embed", rec_key),
+        TensorDictModule(
+            _mlp(hidden_size, 1, head, activation), in_keys=[f"{prefix}_embed"], out_keys=["state_action_value"]
+        ),
+    )
+
+
+def lstm_value(
+    obs_dim: int,
+    *,
+    in_key: NestedKey = "observation",
+    hidden_size: int = 64,
+    num_layers: int = 1,
+    head: Sequence[int] = (64,),
+    activation: type[nn.Module] = nn.Tanh,
+    rec_key: str = "value_rec",
+) -> TensorDictSequential:
+    """A recurrent state-value function (recurrent PPO).
+
+    Args:
+        obs_dim: Width of ``in_key``.
+        in_key: The observation entry.
+        hidden_size: LSTM hidden size.
+        num_layers: Stacked LSTM layers.
+        head: Hidden widths of the MLP after the LSTM.
+        activation: Activation of the head.
+        rec_key: Where the recurrent state lives; must differ from the actor's.
+
+    Returns:
+        A module writing ``value_embed``, ``state_value`` ``(*B, 1)`` and ``("next", rec_key, "h" / "c")``.
+    """
+    embed = f"{rec_key.removesuffix('_rec')}_embed"
+    return TensorDictSequential(
+        _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
+        TensorDictModule(_mlp(hidden_size, 1, head, activation), in_keys=[embed], out_keys=["state_value"]),
+    )
+
+
+def lstm_gaussian_actor(
+    obs_dim: int,
+    *,
+    in_key: NestedKey = "observation",
+    hidden_size: int = 64,
+    num_layers: int = 1,
+    head: Sequence[int] = (64,),
+    activation: type[nn.Module] = nn.Tanh,
+    distribution: str = "tanh_normal",
+    scale_init: float = 1.0,
+    state_dependent_scale: bool = False,
+    rec_key: str = "actor_rec",
+) -> ProbabilisticActor:
+    """A stochastic recurrent actor (recurrent PPO).
+
+    Args:
+        obs_dim: Width of ``in_key``.
+        in_key: The observation entry.
+        hidden_size: LSTM hidden size.
+        num_layers: Stacked LSTM layers.
+        head: Hidden widths of the MLP after the LSTM.
+        activation: Activation of the head.
+        distribution: ``"tanh_normal"`` or ``"normal"`` (see :func:`mlp_gaussian_actor`).
+        scale_init: Initial standard deviation.
+        state_dependent_scale: Predict the scale from the LSTM output instead of learning one free parameter.
+        rec_key: Where the recurrent state lives.
+
+    Returns:
+        A ``ProbabilisticActor`` writing ``loc``, ``scale``, ``action``, ``action_log_prob`` and
+        ``("next", rec_key, "h" / "c")``.
+    """
+    embed = f"{rec_key.removesuffix('_rec')}_embed"
+    module = TensorDictSequential(
+        _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
+        TensorDictModule(
+            _gaussian_head(hidden_size, head, activation, scale_init, state_dependent_scale),
+            in_keys=[embed],
+            out_keys=["loc", "scale"],
+        ),
+    )
+    return _probabilistic(module, distribution=distribution)
+
+
+class _Cat(nn.Module):
+    """Concatenates its inputs along the last dimension."""
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return torch.cat(inputs, dim=-1)
+
+
+def make_primers(*modules: nn.Module) -> list[TensorDictPrimer]:
+    """The env primers the recurrent networks in ``modules`` need, one per ``LSTMModule`` found.
+
+    Append each to the env (``env.append_transform(primer)``) after ``InitTracker``, so the recurrent states are in
+    the env's specs, filled with zeros at reset and carried from step to step.
+
+    Args:
+        *modules: Any modules; the ``LSTMModule`` instances inside them are collected (each once).
+
+    Returns:
+        The primers, in the order the LSTMs are found.
+
+    Raises:
+        ValueError: If two LSTMs use the same state keys (an actor and a critic must not share a state).
+    """
+    primers: list[TensorDictPrimer] = []
+    seen: set[int] = set()
+    keys: set = set()
+    for module in modules:
+        for sub in module.modules():
+            if isinstance(sub, LSTMModule) and id(sub) not in seen:
+                seen.add(id(sub))
+                state_keys = set(sub.in_keys[1:3])
+                if state_keys & keys:
+                    raise ValueError(f"two LSTMs share the recurrent state keys {sorted(map(str, state_keys & keys))}")
+                keys |= state_keys
+                primers.append(sub.make_tensordict_primer())
+    return primers

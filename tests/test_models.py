@@ -1,0 +1,277 @@
+"""Network factories (plume_rl.models) and exploration modules (plume_rl.exploration) on the real env."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
+from torchrl.modules import set_recurrent_mode
+from torchrl.objectives import ClipPPOLoss, DDPGLoss
+
+from plume_rl.envs.factory import make_env
+from plume_rl.exploration import PlumeEpsilonGreedy, gaussian_exploration, ou_exploration, wrap_heading
+from plume_rl.models import (
+    input_dim,
+    lstm_actor,
+    lstm_critic,
+    lstm_gaussian_actor,
+    lstm_value,
+    make_primers,
+    mlp_actor,
+    mlp_critic,
+    mlp_gaussian_actor,
+    mlp_value,
+)
+from plume_rl.transforms.observation import standard_transforms
+
+B, MAX_STEPS, OBS = 4, 30, 9
+
+
+def make(history: int = 0, max_steps: int = MAX_STEPS):
+    return standard_transforms(make_env("steady", B, seed=0, max_steps=max_steps), history=history)
+
+
+def in_heading_range(x: torch.Tensor) -> bool:
+    return bool(((x >= -math.pi - 1e-6) & (x <= math.pi + 1e-6)).all() and torch.isfinite(x).all())
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)
+
+
+# ------------------------------------------------------------------------------------------------------ MLPs
+
+
+@pytest.mark.parametrize("history", [0, 3])
+def test_mlp_actor_critic_shapes(history):
+    env = make(history)
+    keys = ["observation", "history"] if history else "observation"
+    dim = input_dim(env, keys)
+    assert dim == OBS + history * (OBS + 1)
+    actor, critic = mlp_actor(dim, in_key=keys, hidden=(32, 32)), mlp_critic(dim, in_key=keys, hidden=(32,))
+    td = env.rollout(5, actor, break_when_any_done=False)
+    assert td["action"].shape == (B, 5, 1) and in_heading_range(td["action"])
+    critic(td)
+    assert td["state_action_value"].shape == (B, 5, 1)
+    assert "action" in critic.in_keys and actor.out_keys[-1] == "action"
+    # the output layer bounds the heading even for huge inputs
+    big = TensorDict({k: torch.full((B, env.observation_spec[k].shape[-1]), 1e4) for k in actor.in_keys}, [B])
+    assert in_heading_range(actor(big)["action"])
+
+
+@pytest.mark.parametrize("distribution", ["tanh_normal", "normal"])
+def test_mlp_gaussian_actor_and_value(distribution):
+    env = make()
+    actor, value = mlp_gaussian_actor(OBS, hidden=(32,), distribution=distribution), mlp_value(OBS, hidden=(32,))
+    with torch.no_grad():
+        td = env.rollout(5, actor, break_when_any_done=False)
+    assert td["action"].shape == (B, 5, 1) and td["action_log_prob"].shape == (B, 5)
+    if distribution == "tanh_normal":
+        assert in_heading_range(td["action"])
+    value(td)
+    assert td["state_value"].shape == (B, 5, 1)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        a1, a2 = actor(td[:, 0].clone())["action"], actor(td[:, 0].clone())["action"]
+    torch.testing.assert_close(a1, a2)
+    loss = ClipPPOLoss(actor, value)
+    td.set(("next", "state_value"), torch.zeros(B, 5, 1))
+    td.set("advantage", torch.randn(B, 5, 1))
+    td.set("value_target", torch.randn(B, 5, 1))
+    out = loss(td)
+    assert torch.isfinite(out["loss_objective"]) and torch.isfinite(out["loss_critic"])
+
+
+# ------------------------------------------------------------------------------------------------------ LSTMs
+
+
+def _recurrent_env(*modules, max_steps: int = MAX_STEPS):
+    env = make(max_steps=max_steps)
+    for primer in make_primers(*modules):
+        env.append_transform(primer)
+    return env
+
+
+def test_primers_keys_and_specs():
+    actor, critic = lstm_actor(OBS), lstm_critic(OBS)
+    env = _recurrent_env(actor, critic)
+    check_env_specs(env, seed=0)
+    spec = env.observation_spec
+    assert spec["actor_rec", "h"].shape == (B, 2, 64) and spec["critic_rec", "c"].shape == (B, 3, 64)
+    with pytest.raises(ValueError, match="share"):
+        make_primers(lstm_actor(OBS), lstm_actor(OBS))
+
+
+def test_lstm_actor_resets_at_is_init_and_matches_recurrent_mode():
+    actor = lstm_actor(OBS, hidden_size=16, head=(16,))
+    env = _recurrent_env(actor, max_steps=12)
+    with torch.no_grad():
+        td = env.rollout(30, actor, break_when_any_done=False)
+    init = td["is_init"].squeeze(-1)
+    assert init[:, 0].all() and init[:, 1:].any(), "the rollout should cross at least one episode boundary"
+    assert in_heading_range(td["action"])
+    # the state fed to the actor at every episode start is zero, and nonzero (carried) after the first step
+    h = td["actor_rec", "h"]
+    assert h[init].abs().max() == 0
+    assert (h[:, 1][~init[:, 1]].abs().sum(-1).sum(-1) > 0).all()
+    # the action at an episode start equals a fresh run of the actor on that observation alone
+    fresh = TensorDict(
+        {
+            "observation": td["observation"][init],
+            "is_init": torch.ones(int(init.sum()), 1, dtype=torch.bool),
+            ("actor_rec", "h"): torch.randn_like(h[init]),  # garbage: must be ignored at is_init
+            ("actor_rec", "c"): torch.randn_like(h[init]),
+        },
+        [int(init.sum())],
+    )
+    with torch.no_grad():
+        torch.testing.assert_close(actor(fresh)["action"], td["action"][init])
+    # recurrent mode over [B, T] reproduces the step-by-step actions, from the whole rollout and from a slice that
+    # starts mid-episode. It uses the state stored at the first step of each sub-sequence (the slice start and every
+    # is_init step, where the primer stored zeros) and ignores the others, overwritten here.
+    keys = ("observation", "is_init", ("actor_rec", "h"), ("actor_rec", "c"))
+    for start in (0, 5):
+        seq = td[:, start:].select(*keys).clone()
+        unused = ~seq["is_init"].squeeze(-1)
+        unused[:, 0] = False
+        for k in keys[2:]:
+            seq.get(k)[unused] = torch.randn_like(seq.get(k)[unused])
+        with torch.no_grad(), set_recurrent_mode(True):
+            torch.testing.assert_close(actor(seq)["action"], td["action"][:, start:], atol=1e-5, rtol=1e-5)
+        with torch.no_grad():  # sanity: outside recurrent mode the overwritten states would change the actions
+            assert not torch.allclose(actor(seq.clone())["action"], td["action"][:, start:], atol=1e-4)
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "ou", "plume"])
+def test_collector_with_lstm_actor_and_exploration(kind):
+    actor = lstm_actor(OBS, hidden_size=16, head=(16,))
+    env = _recurrent_env(actor, max_steps=12)
+    spec = env.action_spec_unbatched
+    explore = {"gaussian": gaussian_exploration, "ou": ou_exploration, "plume": PlumeEpsilonGreedy}[kind](spec)
+    collector = Collector(env, TensorDictSequential(actor, explore), frames_per_batch=B * 5, total_frames=B * 15)
+    try:
+        for batch in collector:
+            explore.step(batch.numel())
+            assert batch.shape == (B, 5) and in_heading_range(batch["action"])
+            assert ("next", "actor_rec", "h") in batch.keys(True)
+    finally:
+        collector.shutdown()
+
+
+def test_lstm_critic_and_ddpg_loss():
+    actor, critic = lstm_actor(OBS, hidden_size=16, head=(16,)), lstm_critic(OBS, hidden_size=16, head=(16,))
+    env = _recurrent_env(actor, critic)
+    with torch.no_grad():
+        td = env.rollout(10, actor, break_when_any_done=False)
+    with set_recurrent_mode(True):
+        q = critic(td.clone())["state_action_value"]
+    assert q.shape == (B, 10, 1)
+    # the critic's state in the env stays the primer's zeros (only the actor runs while collecting)
+    assert td["critic_rec", "h"].abs().max() == 0
+    loss = DDPGLoss(actor, critic, delay_actor=False, delay_value=False)
+    out = loss(td)
+    assert torch.isfinite(out["loss_actor"]) and torch.isfinite(out["loss_value"])
+    (out["loss_actor"] + out["loss_value"]).backward()
+    assert all(p.grad is not None for p in critic.parameters())
+
+
+def test_lstm_gaussian_actor_and_value():
+    actor, value = lstm_gaussian_actor(OBS, hidden_size=16), lstm_value(OBS, hidden_size=16)
+    env = _recurrent_env(actor, value, max_steps=8)
+    check_env_specs(env, seed=0)
+    with torch.no_grad():
+        td = env.rollout(12, actor, break_when_any_done=False)
+    assert (
+        td["action"].shape == (B, 12, 1) and td["action_log_prob"].shape == (B, 12) and in_heading_range(td["action"])
+    )
+    with torch.no_grad(), set_recurrent_mode(True):
+        v = value(td.clone())["state_value"]
+        lp = actor.get_dist(td.clone()).log_prob(td["action"])
+    assert v.shape == (B, 12, 1)
+    torch.testing.assert_close(lp.reshape(B, 12), td["action_log_prob"], atol=1e-4, rtol=1e-4)
+
+
+# ------------------------------------------------------------------------------------------------ exploration
+
+
+def _td(since: list[float]) -> TensorDict:
+    n = len(since)
+    return TensorDict({"action": torch.full((n, 1), 3.0), "time_since_detection": torch.tensor(since).view(n, 1)}, [n])
+
+
+def test_plume_epsilon_greedy_noise_only_off_plume():
+    explore = PlumeEpsilonGreedy(eps_init=0.0, eps_end=0.0, sigma_init=1.0, sigma_end=1.0, calm_after=5.0)
+    td = explore(_td([0.0, 5.0, 5.5, 100.0] * 8))
+    a = td["action"].view(8, 4)
+    assert (a[:, :2] == 3.0).all() and (a[:, 2:] != 3.0).all() and in_heading_range(a)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert (explore(_td([100.0] * 8))["action"] == 3.0).all()
+    # eps = 1: lost rows get a uniform random heading
+    uniform = PlumeEpsilonGreedy(eps_init=1.0, eps_end=1.0, sigma_init=0.0, sigma_end=0.0, calm_after=5.0)
+    a = uniform(_td([0.0] * 500 + [50.0] * 500))["action"].squeeze(-1)
+    assert (a[:500] == 3.0).all() and a[500:].std() > 1.4 and in_heading_range(a)
+
+
+def test_plume_epsilon_greedy_on_env_and_fallback():
+    env = make()
+    actor = mlp_actor(OBS, hidden=(16,))
+    explore = PlumeEpsilonGreedy(sigma_init=1.0, sigma_end=1.0, calm_after=2.0)
+    with torch.no_grad():
+        td = env.rollout(MAX_STEPS, TensorDictSequential(actor, explore), break_when_any_done=False)
+        clean = actor(td.clone())["action"]
+    calm = td["time_since_detection"] <= 2.0
+    torch.testing.assert_close(td["action"][calm], clean[calm])
+    if (~calm).any():
+        assert (td["action"][~calm] != clean[~calm]).any()
+    # the bare env has no time_since_detection: tracked from detection / time / is_init
+    fb = PlumeEpsilonGreedy(eps_init=0.0, eps_end=0.0, sigma_init=1.0, sigma_end=1.0, calm_after=2.0)
+    steps = [(0.0, 1.0, True), (1.0, 0.0, False), (2.0, 0.0, False), (3.0, 0.0, False), (4.0, 1.0, False)]
+    noisy = []
+    for t, det, init in steps:
+        td = TensorDict(
+            {
+                "action": torch.zeros(1, 1),
+                "time": torch.tensor([[t]]),
+                "detection": torch.tensor([[det]]),
+                "is_init": torch.tensor([[init]]),
+            },
+            [1],
+        )
+        noisy.append(bool(fb(td)["action"].item() != 0.0))
+    assert noisy == [False, False, False, True, False]
+
+
+def test_gaussian_and_ou_anneal():
+    env = make()
+    spec = env.action_spec_unbatched
+    g = gaussian_exploration(spec, sigma_init=1.0, sigma_end=0.2, annealing_num_steps=100)
+    o = ou_exploration(spec, eps_init=1.0, eps_end=0.5, annealing_num_steps=100)
+    p = PlumeEpsilonGreedy(spec, eps_init=0.4, eps_end=0.1, sigma_init=1.0, sigma_end=0.5, annealing_num_steps=100)
+    for m in (g, o, p):
+        m.step(50)
+    assert g.sigma.item() == pytest.approx(0.6) and o.eps.item() == pytest.approx(0.75)
+    assert p.eps.item() == pytest.approx(0.25) and p.sigma.item() == pytest.approx(0.75)
+    for m in (g, o, p):
+        m.step(1000)
+    assert g.sigma.item() == pytest.approx(0.2) and o.eps.item() == pytest.approx(0.5)
+    assert p.eps.item() == pytest.approx(0.1) and p.sigma.item() == pytest.approx(0.5)
+    actor = mlp_actor(OBS, hidden=(16,))
+    for m in (g, o):
+        policy = TensorDictSequential(actor, m)
+        with torch.no_grad():
+            td = env.rollout(5, policy, break_when_any_done=False)
+            clean = actor(td.clone())["action"]
+            assert in_heading_range(td["action"]) and not torch.allclose(td["action"], clean)
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                torch.testing.assert_close(policy(td.clone())["action"], clean)
+
+
+def test_wrap_heading():
+    x = torch.tensor([0.0, math.pi + 0.5, -math.pi - 0.5, 7 * math.pi])
+    torch.testing.assert_close(wrap_heading(x).cos(), x.cos())
+    assert in_heading_range(wrap_heading(x))
