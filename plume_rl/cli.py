@@ -228,6 +228,33 @@ def _add_demos(sub: argparse._SubParsersAction) -> None:
     de.set_defaults(func=_demos)
 
 
+def _train(args: argparse.Namespace) -> int:
+    from plume_rl.training.runner import train
+
+    recipe, overrides = args.recipe, list(args.overrides)
+    if recipe is not None and "=" in recipe:  # `plume-rl train key=value ...`: the default recipe with overrides
+        recipe, overrides = None, [recipe, *overrides]
+    run_dir, summary = train(recipe, overrides, resume=args.resume, root=args.root)
+    print(f"run {run_dir}: success rate {summary['success_rate']:.1%}, mean steps {summary['mean_steps']:.1f}")
+    return 0
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    from plume_rl.training.config import available_recipes
+
+    tr = sub.add_parser(
+        "train",
+        help="train a recipe (recipes/*.yaml) in a new run folder, or resume a run",
+        description="Trains RECIPE (default lstm_ddpg_supervised) with KEY=VALUE overrides, e.g. "
+        "'plume-rl train lstm_ddpg optim.lr_actor=3e-4 collector.total_frames=50000'.",
+    )
+    tr.add_argument("recipe", nargs="?", default=None, help=f"one of {', '.join(available_recipes())}, or a YAML path")
+    tr.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="recipe values to replace")
+    tr.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its last checkpoint")
+    tr.add_argument("--root", default="runs/train", help="where new run folders go (default: runs/train)")
+    tr.set_defaults(func=_train)
+
+
 def _add_run(sub: argparse._SubParsersAction) -> None:
     run = sub.add_parser("run", help="roll out a baseline policy and print the episode outcomes")
     run.add_argument("--scenario", default="paper", help="built-in name or YAML path (default: paper)")
@@ -299,6 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenarios(sub)
     _add_record(sub)
     _add_demos(sub)
+    _add_train(sub)
     return parser
 
 

@@ -148,18 +148,21 @@ class CollectorConfig:
         total_frames: Frame budget.
         time_budget_min: Wall-clock budget (minutes); 0 for none.
         init_random_frames: Frames collected with random actions before learning starts (DDPG).
+        checkpoint_every: Collected batches between checkpoints (and one at the end).
     """
 
     frames_per_batch: int = 1024
     total_frames: int = 200_000
     time_budget_min: float = 0.0
     init_random_frames: int = 0
+    checkpoint_every: int = 10
 
     def __post_init__(self) -> None:
         _positive("frames_per_batch", self.frames_per_batch)
         _positive("total_frames", self.total_frames)
         _non_negative("time_budget_min", self.time_budget_min)
         _non_negative("init_random_frames", self.init_random_frames)
+        _positive("checkpoint_every", self.checkpoint_every)
 
 
 @dataclass(frozen=True)
@@ -215,6 +218,7 @@ class PretrainConfig:
             recipe file's folder first, then the working directory.
         expert: Collect the demonstrations with this expert when ``demos`` is ``None`` and ``episodes > 0``.
         episodes: Expert episodes to collect on the fly (0: none).
+        lr: Adam learning rate of the pretraining updates (actor and critic).
         bc_steps: Behaviour-cloning updates of the actor before training.
         critic_steps: TD updates of the critic on the expert data before training.
         expert_fraction: Share of each training batch drawn from the expert data during the first frames.
@@ -224,6 +228,7 @@ class PretrainConfig:
     demos: str | None = None
     expert: str = "dp"
     episodes: int = 0
+    lr: float = 1e-3
     bc_steps: int = 0
     critic_steps: int = 0
     expert_fraction: float = 0.0
@@ -234,6 +239,7 @@ class PretrainConfig:
             _non_negative(name, getattr(self, name))
         if not 0 <= self.expert_fraction <= 1:
             raise ValueError(f"expert_fraction must be in [0, 1], got {self.expert_fraction}")
+        _positive("lr", self.lr)
 
     @property
     def enabled(self) -> bool:

@@ -31,7 +31,7 @@ def prioritized_replay_available() -> bool:
 
 def make_replay_buffer(
     capacity: int,
-    batch_size: int,
+    batch_size: int | None,
     *,
     slice_len: int | None = None,
     prioritized: bool = False,
@@ -45,7 +45,7 @@ def make_replay_buffer(
         capacity: Transitions kept (oldest overwritten first).
         batch_size: Transitions per sample; with ``slice_len``, ``batch_size`` slices of ``slice_len`` steps, i.e.
             ``batch_size · slice_len`` transitions, flat, each slice inside one trajectory (shorter episodes give
-            shorter slices).
+            shorter slices). ``None``: give the size to every ``sample(n)`` call (``n`` transitions).
         slice_len: Slice length for recurrent training.
         prioritized: Prioritized replay (Schaul et al. 2016).
         alpha: Priority exponent.
@@ -59,7 +59,7 @@ def make_replay_buffer(
         ValueError: On a non-positive size.
         RuntimeError: If ``prioritized`` and torchrl's extension does not load (torch 2.13.0; use torch 2.14.x).
     """
-    sizes = {"capacity": capacity, "batch_size": batch_size, "slice_len": 1 if slice_len is None else slice_len}
+    sizes = {"capacity": capacity, "batch_size": batch_size or 1, "slice_len": 1 if slice_len is None else slice_len}
     for name, v in sizes.items():
         if v < 1:
             raise ValueError(f"{name} must be >= 1, got {v}")
@@ -84,7 +84,9 @@ def make_replay_buffer(
         sampler = PrioritizedSliceSampler(capacity, alpha=alpha, beta=beta, **kw)
     else:
         sampler = SliceSampler(**kw)
-    return TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=batch_size * slice_len)
+    return TensorDictReplayBuffer(
+        storage=storage, sampler=sampler, batch_size=None if batch_size is None else batch_size * slice_len
+    )
 
 
 @dataclass

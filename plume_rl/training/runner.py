@@ -1,0 +1,75 @@
+"""``plume-rl train``: load a recipe, make (or reopen) its run folder, and run the recipe's script.
+
+The scripts live beside the recipe files, ``recipes/train_<family>.py`` (``ddpg`` for ``ddpg`` and ``lstm_ddpg``,
+``ppo`` for ``ppo`` and ``lstm_ppo``). Each has one function ``main(cfg, run_dir, *, resume)``, a flat sequence of
+commented blocks calling factories of this package.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+from plume_rl.config import from_dict, to_dict
+from plume_rl.training.config import RecipeConfig, load_recipe, recipe_dir
+
+__all__ = ["SCRIPTS", "load_script", "train"]
+
+#: The script that trains each algorithm, in the recipe folder.
+SCRIPTS: dict[str, str] = {
+    "ddpg": "train_ddpg.py",
+    "lstm_ddpg": "train_ddpg.py",
+    "ppo": "train_ppo.py",
+    "lstm_ppo": "train_ppo.py",
+}
+
+
+def load_script(algorithm: str) -> ModuleType:
+    """Imports the training script of ``algorithm`` from the recipe folder."""
+    path = recipe_dir() / SCRIPTS[algorithm]
+    if not path.is_file():
+        raise FileNotFoundError(f"no training script for '{algorithm}': {path} is missing")
+    spec = importlib.util.spec_from_file_location(f"plume_rl_recipe_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+def train(
+    recipe: str | os.PathLike | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+    *,
+    resume: str | os.PathLike | None = None,
+    root: str | os.PathLike = "runs/train",
+) -> tuple[Path, dict[str, Any]]:
+    """Trains a recipe in a new run folder, or resumes a run from its last checkpoint.
+
+    Everything is checked before anything runs: the recipe and overrides (:func:`load_recipe`), or, on resume, the
+    run folder and its saved ``config.yaml``.
+
+    Args:
+        recipe: A built-in recipe name or a YAML path (not with ``resume``).
+        overrides: ``key=value`` items applied to the recipe (not with ``resume``: a resumed run keeps its config).
+        resume: A run folder to continue.
+        root: Where new run folders are made (``<root>/<recipe name>``, suffixed ``-1``, ``-2``, ... if taken).
+
+    Returns:
+        ``(run_dir, summary)``: the run folder and the final evaluation's summary.
+    """
+    from plume_rl.runs import create_run_dir, load_config, open_run_dir, save_config
+
+    if resume is not None:
+        if recipe is not None or overrides:
+            raise ValueError("--resume continues a run with its saved config: give no recipe and no overrides")
+        run_dir = open_run_dir(resume)
+        cfg = from_dict(RecipeConfig, load_config(run_dir), source=str(run_dir / "config.yaml"))
+        script = load_script(cfg.algorithm)
+        return run_dir, script.main(cfg, run_dir, resume=True)
+    cfg = load_recipe(recipe if recipe is not None else "lstm_ddpg_supervised", overrides)
+    script = load_script(cfg.algorithm)
+    run_dir = create_run_dir(cfg.name, root)
+    save_config(run_dir, to_dict(cfg))
+    return run_dir, script.main(cfg, run_dir, resume=False)

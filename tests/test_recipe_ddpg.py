@@ -1,0 +1,111 @@
+"""The DDPG recipes end to end with tiny budgets: outputs, supervised pretraining, resume after a kill, the CLI."""
+
+import json
+
+import pytest
+import torch
+import torchrl.collectors
+
+from plume_rl.cli import main
+from plume_rl.evaluation import evaluate, read_training_log
+from plume_rl.runs import Checkpointer
+from plume_rl.training.runner import train
+
+TINY = [
+    "scenario=steady",
+    "env.num_envs=4",
+    "env.overrides.max_steps=40",
+    "env.overrides.plume.spin_up=20",
+    "collector.frames_per_batch=64",
+    "collector.total_frames=256",
+    "collector.checkpoint_every=1",
+    "optim.updates_per_batch=2",
+    "optim.batch_size=8",
+    "replay.capacity=4000",
+    "replay.slice_len=8",
+    "eval.episodes=8",
+    "eval.num_envs=8",
+]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _outputs_ok(run_dir):
+    for name in ("config.yaml", "policy.pt", "episodes.csv", "metrics.csv", "eval/summary.json"):
+        assert (run_dir / name).is_file(), name
+    assert json.loads((run_dir / "eval" / "summary.json").read_text())["summary"]["episodes"] == 8
+    # the trained policy goes through the same evaluation path as every other policy
+    report = evaluate(str(run_dir / "policy.pt"), "steady", episodes=4, num_envs=4, overrides={"max_steps": 40})
+    assert len(report.records) == 4
+
+
+@pytest.mark.parametrize("recipe", ["ddpg", "lstm_ddpg"])
+def test_recipe_runs_end_to_end(recipe, tmp_path):
+    extra = ["env.history=2"] if recipe == "ddpg" else []
+    run_dir, summary = train(recipe, TINY + extra, root=tmp_path)
+    assert 0.0 <= summary["success_rate"] <= 1.0
+    _outputs_ok(run_dir)
+    log = read_training_log(run_dir / "episodes.csv")
+    assert len(log.success) >= 1
+    assert (run_dir / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_supervised_recipe_pretrains_from_the_expert(tmp_path):
+    over = [*TINY, "pretrain.episodes=8", "pretrain.bc_steps=60", "pretrain.critic_steps=10"]
+    over.append("pretrain.expert_frames=256")
+    run_dir, _ = train("lstm_ddpg_supervised", over, root=tmp_path)
+    _outputs_ok(run_dir)
+    # the expert's demonstrations were collected into the run, with negative ids
+    meta = json.loads((run_dir / "demos" / "demos.json").read_text())
+    assert meta["expert"] == "dp" and meta["episodes"] == 8 and meta["id_range"][1] == -1
+    # behaviour cloning lowered the BC loss
+    rows = [line.split(",") for line in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
+    bc = [float(v) for _, k, v in rows if k == "pretrain/loss_bc"]
+    assert len(bc) >= 2 and bc[-1] < bc[0]
+
+
+class _Killed(RuntimeError):
+    pass
+
+
+def test_resume_after_a_kill_continues_the_run(tmp_path, monkeypatch):
+    real = torchrl.collectors.Collector
+
+    class DyingCollector(real):
+        def __iter__(self):
+            for i, batch in enumerate(super().__iter__()):
+                if i == 3:
+                    raise _Killed("killed")
+                yield batch
+
+    monkeypatch.setattr(torchrl.collectors, "Collector", DyingCollector)
+    over = [*TINY, "collector.total_frames=512"]
+    with pytest.raises(_Killed):
+        train("lstm_ddpg", over, root=tmp_path)
+    run_dir = tmp_path / "lstm_ddpg"
+    assert Checkpointer(run_dir).last_step() == 192 and not (run_dir / "policy.pt").exists()
+    episodes_before = len(read_training_log(run_dir / "episodes.csv").success)
+    monkeypatch.setattr(torchrl.collectors, "Collector", real)
+    run_dir2, _ = train(resume=run_dir)
+    assert run_dir2 == run_dir
+    state = Checkpointer(run_dir).load_last()
+    assert state["counters"]["frames"] == 512  # 192 before the kill + the remaining 320
+    log = read_training_log(run_dir / "episodes.csv")  # episode numbers continue, none repeated
+    assert len(log.success) >= episodes_before
+    _outputs_ok(run_dir)
+
+
+def test_train_cli_and_bad_input(tmp_path, capsys):
+    assert main(["train", "ddpg", *TINY, "env.history=2", "--root", str(tmp_path)]) == 0
+    assert "success rate" in capsys.readouterr().out
+    assert main(["train", "ddpg", "optim.lr_actr=1", "--root", str(tmp_path)]) == 2
+    assert "optim.lr_actr" in capsys.readouterr().err
+    assert main(["train", "nope", "--root", str(tmp_path)]) == 2
+    assert main(["train", "--resume", str(tmp_path / "missing")]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ddpg"]  # bad input made no run folder
