@@ -19,13 +19,7 @@ from plume_rl.transforms import standard_transforms
 POLICIES = [SurgeCastPolicy, InfotaxisPolicy]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    # these are small batched kernels: intra-op threads only add contention
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

@@ -23,13 +23,7 @@ from plume_rl.policies.dp_expert import (
     update_source_probability,
 )
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _uniform(b, m, u, v=0.0):

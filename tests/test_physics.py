@@ -27,14 +27,7 @@ CPU = torch.device("cpu")
 BIG = Rect(-200.0, 200.0, -200.0, 200.0)  # big enough that no filament leaves it in these tests
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    # These tensors are small; intra-op threads only add overhead, and when the cores are shared with other jobs
-    # two spinning OpenMP threads make the element-wise kernels ~15x slower.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def gen(seed: int) -> torch.Generator:

@@ -3,7 +3,6 @@
 import json
 
 import pytest
-import torch
 import torchrl.collectors
 
 from plume_rl.cli import main
@@ -28,12 +27,7 @@ TINY = [
 ]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _outputs_ok(run_dir):
