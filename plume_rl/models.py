@@ -143,8 +143,8 @@ def _gaussian_head(
 ) -> nn.Module:
     """An MLP writing ``(loc, scale)``: a learned state-independent scale (as TorchRL's PPO), or a second head."""
     if state_dependent_scale:
-        return nn.Sequential(_mlp(in_dim, 2, hidden, activation), NormalParamExtractor())
-    return nn.Sequential(
+        return _CatThen(_mlp(in_dim, 2, hidden, activation), NormalParamExtractor())
+    return _CatThen(
         _mlp(in_dim, 1, hidden, activation),
         AddStateIndependentNormalScale(1, scale_mapping="biased_softplus_1.0", init_value=scale_init),
     )
@@ -409,6 +409,13 @@ class _Cat(nn.Module):
 
     def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
         return torch.cat(inputs, dim=-1)
+
+
+class _CatThen(nn.Sequential):
+    """``nn.Sequential`` over the concatenation of its inputs (so that a head can read several entries)."""
+
+    def forward(self, *inputs: torch.Tensor):
+        return super().forward(torch.cat(inputs, dim=-1) if len(inputs) > 1 else inputs[0])
 
 
 def make_primers(*modules: nn.Module) -> list[TensorDictPrimer]:

@@ -1,0 +1,263 @@
+"""PPO and recurrent PPO for plume tracing, in one flat TorchRL script (the ``ppo`` and ``lstm_ppo`` recipes).
+
+Read it top to bottom, like CleanRL's or TorchRL's sota scripts: seeds → env → networks → loss → collector →
+(resume) → training loop → final policy file, evaluation and learning curve. Every building block comes from
+``plume_rl``; this file only wires them together.
+
+Usage::
+
+    from plume_rl.training.config import load_recipe
+    from plume_rl.runs import create_run_dir, save_config
+
+    cfg = load_recipe("ppo", ["scenario=steady"])
+    run_dir = create_run_dir(cfg.name)
+    save_config(run_dir, cfg)
+    summary = main(cfg, run_dir)            # main(cfg, run_dir, resume=True) continues from the last checkpoint
+
+The run folder gets ``checkpoints/``, ``metrics.csv``, ``episodes.csv``, ``policy.pt``, ``eval/`` and
+``learning_curve.png`` (see :mod:`plume_rl.runs`). On resume, a ``policy.pt`` / ``eval/`` left by an earlier finish
+is moved aside to ``policy-step-<N>.pt`` / ``eval-step-<N>/`` (nothing is overwritten).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+import random
+import time
+
+import numpy as np
+import torch
+from torchrl.collectors import Collector
+from torchrl.modules import set_recurrent_mode
+
+from plume_rl.envs.factory import make_env
+from plume_rl.evaluation import check_training_seed, evaluate, write_report
+from plume_rl.models import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
+from plume_rl.policies.checkpoint import save_policy
+from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, plot_learning_curve
+from plume_rl.training.config import RecipeConfig
+from plume_rl.training.losses import ppo_loss
+from plume_rl.transforms.observation import standard_transforms
+
+
+def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> dict:  # noqa: C901 (one flat script)
+    """Trains PPO (``cfg.algorithm`` ``ppo``) or recurrent PPO (``lstm_ppo``) into ``run_dir``.
+
+    Args:
+        cfg: The recipe (:func:`plume_rl.training.config.load_recipe`).
+        run_dir: The run folder (:func:`plume_rl.runs.create_run_dir`).
+        resume: Continue from the last checkpoint in ``run_dir`` (networks, optimiser, counters, RNG states).
+
+    Returns:
+        The final evaluation's summary (:attr:`plume_rl.evaluation.EvaluationReport.summary`).
+    """
+    run_dir = pathlib.Path(run_dir)
+    device = torch.device(cfg.device)
+    if cfg.algorithm not in ("ppo", "lstm_ppo"):
+        raise ValueError(f"train_ppo.py trains the ppo / lstm_ppo recipes, not {cfg.algorithm!r}")
+
+    # ---- seeds ---------------------------------------------------------------------------------------------
+    seed = check_training_seed(cfg.seed)
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+    # ---- env: base env (own generator), standard observation stack, LSTM primers when recurrent ------------
+    base_env = make_env(cfg.scenario, cfg.env.num_envs, seed=seed, device=cfg.device, **cfg.env.overrides)
+    env = standard_transforms(base_env, history=cfg.env.history, window=cfg.env.window)
+    dt = base_env.scenario.dt
+
+    # ---- networks --------------------------------------------------------------------------------------------
+    if cfg.recurrent:
+        if cfg.env.history:
+            raise ValueError("lstm_ppo reads 'observation' only: set env.history=0 (the LSTM is the memory)")
+        in_key = "observation"
+        obs_dim = input_dim(env, in_key)
+        builder = "plume_rl.models:lstm_gaussian_actor"
+        actor_kwargs = {
+            "obs_dim": obs_dim,
+            "in_key": in_key,
+            "hidden_size": cfg.model.lstm_hidden,
+            "num_layers": cfg.model.actor_layers,
+            "head": list(cfg.model.hidden),
+        }
+        actor = lstm_gaussian_actor(**actor_kwargs)
+        value = lstm_value(
+            obs_dim,
+            in_key=in_key,
+            hidden_size=cfg.model.lstm_hidden,
+            num_layers=cfg.model.critic_layers,
+            head=list(cfg.model.hidden),
+        )
+        for primer in make_primers(actor, value):  # after InitTracker: states in the specs, zeroed at reset
+            env.append_transform(primer)
+    else:
+        in_key = ["observation", "history"] if cfg.env.history > 0 else "observation"
+        obs_dim = input_dim(env, in_key)
+        builder = "plume_rl.models:mlp_gaussian_actor"
+        actor_kwargs = {"obs_dim": obs_dim, "in_key": in_key, "hidden": list(cfg.model.hidden)}
+        actor = mlp_gaussian_actor(**actor_kwargs)
+        value = mlp_value(obs_dim, in_key=in_key, hidden=list(cfg.model.hidden))
+    actor, value = actor.to(device), value.to(device)
+    with torch.no_grad():  # materialise any lazy shapes on one reset
+        td0 = env.reset()
+        actor(td0)
+        value(td0)
+
+    # ---- loss, GAE, one Adam with a learning rate per network --------------------------------------------------
+    loss_module, gae = ppo_loss(
+        actor,
+        value,
+        gamma=cfg.optim.gamma,
+        lmbda=cfg.optim.gae_lambda,
+        clip_epsilon=cfg.optim.clip_epsilon,
+        entropy_coef=cfg.optim.entropy_coef,
+    )
+    if cfg.recurrent:
+        gae.deactivate_vmap = True  # the LSTM value cannot run under vmap
+    optim = torch.optim.Adam(
+        [
+            {"params": list(actor.parameters()), "lr": cfg.optim.lr_actor},
+            {"params": list(value.parameters()), "lr": cfg.optim.lr_critic},
+        ]
+    )
+    params = [p for group in optim.param_groups for p in group["params"]]
+
+    # ---- checkpoint restore ----------------------------------------------------------------------------------
+    checkpointer = Checkpointer(run_dir)
+    logger = MetricLogger(run_dir, tensorboard=False)
+    modules = {"actor": actor, "value": value, "optim": optim}
+    generators = {"env": base_env.rng}
+    frames = episodes = updates = 0
+    elapsed = 0.0
+    if resume:
+        state = checkpointer.load_last()
+        if state is None:
+            raise FileNotFoundError(f"{run_dir}: resume=True but the run has no checkpoint")
+        counters = Checkpointer.restore(state, modules, generators)
+        frames, episodes, updates = int(counters["frames"]), int(counters["episodes"]), int(counters["updates"])
+        elapsed = float(counters.get("elapsed_s", 0.0))
+        logger.truncate_after(frames, episode=episodes)  # drop rows logged after the checkpoint
+        for old, aside in (("policy.pt", f"policy-step-{frames}.pt"), ("eval", f"eval-step-{frames}")):
+            if (run_dir / old).exists():  # an earlier finish: keep it, never overwrite
+                os.replace(run_dir / old, run_dir / aside)
+
+    # ---- collector: the env already carries InitTracker and the primers --------------------------------------
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=cfg.collector.frames_per_batch,
+        total_frames=-1,  # the loop below stops on cfg.collector.total_frames (counted across resumes)
+        auto_register_policy_transforms=False,
+    )
+
+    # ---- training loop ---------------------------------------------------------------------------------------
+    budget_s = cfg.collector.time_budget_min * 60.0
+    pbar = ProgressBar(cfg.collector.total_frames, initial=frames)
+    start = time.perf_counter()
+    t_batch = start
+    for data in collector if frames < cfg.collector.total_frames else ():
+        n = data.numel()
+        frames += n
+
+        # episodes that finished in this batch, in the order they finished ([B, T] -> time-major)
+        step = data.get("next").transpose(0, 1)
+        done = step.get("done").squeeze(-1)
+        outcome = step.get("outcome").squeeze(-1)[done].cpu()
+        ep_reward = step.get("episode_reward").squeeze(-1)[done].cpu()
+        ep_steps = torch.round(step.get("time").squeeze(-1)[done] / dt).long().cpu()
+        records = [
+            {"episode": episodes + i + 1, "outcome": int(o), "steps": int(s), "reward": float(r)}
+            for i, (o, s, r) in enumerate(zip(outcome.tolist(), ep_steps.tolist(), ep_reward.tolist(), strict=True))
+        ]
+        episodes += len(records)
+        logger.log_episodes(records)
+
+        # GAE over the whole [B, T] batch
+        with torch.no_grad(), set_recurrent_mode(cfg.recurrent):
+            gae(data)
+
+        # PPO epochs: MLP over shuffled flat transitions, LSTM over shuffled env rows (whole [T] sequences)
+        sums: dict[str, float] = {}
+        count = 0
+        for _ in range(cfg.optim.ppo_epochs):
+            rows = data if cfg.recurrent else data.reshape(-1)  # [B, T] sequences or [B*T] transitions
+            for idx in torch.randperm(rows.shape[0], device=rows.device).split(cfg.optim.batch_size):
+                with set_recurrent_mode(cfg.recurrent):
+                    out = loss_module(rows[idx])
+                loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                optim.zero_grad(set_to_none=True)
+                loss.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
+                optim.step()
+                updates += 1
+                count += 1
+                for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction", "kl_approx"):
+                    if key in out.keys():
+                        sums[key] = sums.get(key, 0.0) + float(out[key].detach())
+                sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(grad_norm)
+        collector.update_policy_weights_()
+
+        # log
+        now = time.perf_counter()
+        success = float((outcome == 1).float().mean()) if len(records) else math.nan
+        metrics = {f"train/{k}": v / count for k, v in sums.items()}
+        metrics["train/episodes"] = episodes
+        metrics["train/updates"] = updates
+        if len(records):
+            metrics["train/success_rate"] = success
+            metrics["train/episode_reward"] = float(ep_reward.mean())
+            metrics["train/episode_steps"] = float(ep_steps.float().mean())
+        metrics["time/fps"] = n / max(now - t_batch, 1e-9)
+        metrics["time/elapsed_s"] = elapsed + (now - start)
+        logger.log(metrics, step=frames)
+        pbar.update(n, episodes=len(records), success_rate=None if math.isnan(success) else success)
+        t_batch = now
+
+        # checkpoint (atomic; 'last' points at it only once complete)
+        counters = {"frames": frames, "episodes": episodes, "updates": updates, "elapsed_s": elapsed + now - start}
+        checkpointer.save(Checkpointer.capture(modules, counters, generators), step=frames)
+
+        # stop on the frame or time budget
+        if frames >= cfg.collector.total_frames or (budget_s and elapsed + now - start >= budget_s):
+            break
+    collector.shutdown()
+    pbar.close()
+
+    # ---- final policy, evaluation, learning curve ----------------------------------------------------------
+    policy_path = save_policy(
+        run_dir / "policy.pt",
+        actor,
+        builder=builder,
+        builder_kwargs=actor_kwargs,
+        transforms={"history": cfg.env.history, "window": cfg.env.window},
+        metadata={
+            "recipe": cfg.name,
+            "algorithm": cfg.algorithm,
+            "seed": seed,
+            "frames": frames,
+            "episodes": episodes,
+            "updates": updates,
+        },
+    )
+    report = evaluate(
+        str(policy_path),
+        cfg.scenario,
+        episodes=cfg.eval.episodes,
+        seed=cfg.eval.seed,
+        num_envs=cfg.eval.num_envs,
+        device=cfg.device,
+        overrides=dict(cfg.env.overrides),
+    )
+    write_report(report, run_dir / "eval")
+    summary = report.summary
+    logger.log(
+        {f"eval/{k}": v for k, v in summary.items() if isinstance(v, int | float) and not isinstance(v, bool)},
+        step=frames,
+    )
+    if (run_dir / "episodes.csv").is_file():
+        plot_learning_curve(run_dir / "episodes.csv", run_dir / "learning_curve.png")
+    logger.close()
+    return summary

@@ -1,0 +1,125 @@
+"""End-to-end smoke tests of ``recipes/train_ppo.py`` (PPO and recurrent PPO) on tiny budgets."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+from plume_rl.evaluation import evaluate
+from plume_rl.runs import Checkpointer, create_run_dir, save_config
+from plume_rl.training.config import load_recipe
+
+SCRIPT = Path(__file__).resolve().parent.parent / "recipes" / "train_ppo.py"
+
+TINY = [
+    "scenario=steady",
+    "env.num_envs=4",
+    "env.overrides.max_steps=30",
+    "collector.frames_per_batch=128",
+    "collector.total_frames=256",
+    "optim.ppo_epochs=1",
+    "eval.episodes=8",
+    "eval.num_envs=8",
+]
+
+
+@pytest.fixture(scope="module")
+def train_ppo():
+    spec = importlib.util.spec_from_file_location("train_ppo", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _run(train_ppo, tmp_path: Path, recipe: str, extra: list[str], *, resume_dir: Path | None = None):
+    cfg = load_recipe(recipe, TINY + extra)
+    if resume_dir is None:
+        run_dir = create_run_dir(cfg.name, tmp_path)
+        save_config(run_dir, cfg)
+        return run_dir, train_ppo.main(cfg, run_dir)
+    return resume_dir, train_ppo.main(cfg, resume_dir, resume=True)
+
+
+def _episodes(run_dir: Path) -> list[dict]:
+    with (run_dir / "episodes.csv").open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _metric_steps(run_dir: Path, key: str) -> list[int]:
+    with (run_dir / "metrics.csv").open(newline="") as f:
+        return [int(r["step"]) for r in csv.DictReader(f) if r["key"] == key]
+
+
+def _check_outputs(run_dir: Path, summary: dict) -> None:
+    for name in ("policy.pt", "episodes.csv", "metrics.csv", "eval/summary.json", "learning_curve.png"):
+        assert (run_dir / name).is_file(), name
+    assert summary["episodes"] == 8
+    assert 0.0 <= summary["success_rate"] <= 1.0
+    rows = _episodes(run_dir)
+    assert rows and list(rows[0]) == ["episode", "outcome", "steps", "reward"]
+    assert [int(r["episode"]) for r in rows] == list(range(1, len(rows) + 1))
+    assert all(1 <= int(r["steps"]) <= 30 for r in rows)
+    keys = {r["key"] for r in csv.DictReader((run_dir / "metrics.csv").open(newline=""))}
+    assert {"train/loss_objective", "train/loss_critic", "train/loss_entropy", "time/fps"} <= keys
+    assert "train/success_rate" in keys
+    # the saved policy file evaluates on its own
+    report = evaluate(str(run_dir / "policy.pt"), "steady", episodes=4, num_envs=4, overrides={"max_steps": 30})
+    assert len(report.records) == 4
+
+
+def test_ppo_mlp(train_ppo, tmp_path):
+    run_dir, summary = _run(train_ppo, tmp_path, "ppo", ["env.history=0"])
+    _check_outputs(run_dir, summary)
+    assert Checkpointer(run_dir).last_step() == 256
+
+
+def test_ppo_mlp_with_history(train_ppo, tmp_path):
+    run_dir, summary = _run(train_ppo, tmp_path, "ppo", ["env.history=2"])
+    _check_outputs(run_dir, summary)
+
+
+def test_lstm_ppo(train_ppo, tmp_path):
+    run_dir, summary = _run(train_ppo, tmp_path, "lstm_ppo", ["model.lstm_hidden=16", "model.hidden=[16]"])
+    _check_outputs(run_dir, summary)
+
+
+@pytest.mark.parametrize("recipe", ["ppo", "lstm_ppo"])
+def test_resume_continues_counters_and_logs(train_ppo, tmp_path, recipe):
+    extra = ["env.history=0"] if recipe == "ppo" else ["model.lstm_hidden=16", "model.hidden=[16]"]
+    run_dir, _ = _run(train_ppo, tmp_path, recipe, extra)
+    first = _episodes(run_dir)
+    first_updates = torch.load(Checkpointer(run_dir).path(256), weights_only=True)["counters"]["updates"]
+
+    _, summary = _run(train_ppo, tmp_path, recipe, [*extra, "collector.total_frames=384"], resume_dir=run_dir)
+    _check_outputs(run_dir, summary)
+    ckpt = Checkpointer(run_dir)
+    assert ckpt.last_step() == 384
+    counters = torch.load(ckpt.path(384), weights_only=True)["counters"]
+    assert counters["frames"] == 384
+    assert counters["updates"] > first_updates
+    rows = _episodes(run_dir)
+    assert rows[: len(first)] == first  # appended, not rewritten
+    assert len(rows) > len(first)
+    assert counters["episodes"] == len(rows)
+    # one batch more, logged once per step
+    assert _metric_steps(run_dir, "time/fps") == [128, 256, 384]
+    # the first finish is kept aside, not overwritten
+    assert (run_dir / "policy-step-256.pt").is_file()
+    assert (run_dir / "eval-step-256" / "summary.json").is_file()
+
+
+def test_resume_without_checkpoint_fails(train_ppo, tmp_path):
+    cfg = load_recipe("ppo", [*TINY, "env.history=0"])
+    run_dir = create_run_dir(cfg.name, tmp_path)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train_ppo.main(cfg, run_dir, resume=True)
+
+
+def test_time_budget_stops_training(train_ppo, tmp_path):
+    run_dir, _ = _run(train_ppo, tmp_path, "ppo", ["env.history=0", "collector.time_budget_min=1e-6"])
+    assert Checkpointer(run_dir).last_step() == 128  # one batch, then the budget is spent
+    assert (run_dir / "policy.pt").is_file()
