@@ -255,6 +255,29 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     tr.set_defaults(func=_train)
 
 
+def _reproduce(args: argparse.Namespace) -> int:
+    from plume_rl.training.reproduce import reproduce
+
+    folder, table = reproduce(args.profile, seeds=tuple(args.seeds), out=args.out, scenario=args.scenario)
+    print(table, end="")
+    print(f"wrote {folder}", file=sys.stderr)
+    return 0
+
+
+def _add_reproduce(sub: argparse._SubParsersAction) -> None:
+    from plume_rl.training.reproduce import PROFILES
+
+    rp = sub.add_parser(
+        "reproduce",
+        help="train and evaluate every method of Table I and print it beside the paper's numbers",
+    )
+    rp.add_argument("--profile", default="quick", choices=sorted(PROFILES), help="budget (quick: ~30 min on 2 cores)")
+    rp.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (mean ± std over them)")
+    rp.add_argument("--scenario", default="paper")
+    rp.add_argument("--out", default=None, help="report folder (must not exist); default runs/reproduce/<profile>")
+    rp.set_defaults(func=_reproduce)
+
+
 def _add_run(sub: argparse._SubParsersAction) -> None:
     run = sub.add_parser("run", help="roll out a baseline policy and print the episode outcomes")
     run.add_argument("--scenario", default="paper", help="built-in name or YAML path (default: paper)")
@@ -327,6 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_record(sub)
     _add_demos(sub)
     _add_train(sub)
+    _add_reproduce(sub)
     return parser
 
 

@@ -1,0 +1,159 @@
+"""``plume-rl reproduce``: train and evaluate every method of Table I and print the table beside the paper's numbers.
+
+Each learned method is a recipe trained with the profile's budget, once per seed. The DP expert and the classical
+baselines are evaluated directly. Every column is scored by the same evaluation protocol (:mod:`plume_rl.evaluation`).
+With several seeds a cell shows ``mean ± std``; the paper's value follows in brackets.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+from pathlib import Path
+from typing import Any
+
+__all__ = ["PAPER_TABLE", "PROFILES", "reproduce"]
+
+#: Table I of Hu, Song & Chen (2019): DP, DDPG, unsupervised and supervised LSTM-based DPG.
+PAPER_TABLE: dict[str, dict[str, float | None]] = {
+    "dp": {"min": 146, "max": 270, "avg": 176, "steps": 246, "rps": 0.7154, "conv": None, "success": 0.1310},
+    "ddpg": {"min": 103, "max": 122, "avg": 114, "steps": 103, "rps": 1.1068, "conv": 413, "success": 0.9724},
+    "lstm_ddpg": {"min": 101, "max": 135, "avg": 117, "steps": 78, "rps": 1.7463, "conv": 183, "success": 0.9803},
+    "lstm_ddpg_supervised": {
+        "min": 101,
+        "max": 131,
+        "avg": 112,
+        "steps": 77,
+        "rps": 1.4545,
+        "conv": 330,
+        "success": 0.9881,
+    },
+}
+
+#: Budgets: recipe overrides applied to every learned method (``supervised``: to the supervised one only), and the
+#: evaluation size.
+PROFILES: dict[str, dict[str, Any]] = {
+    "quick": {"overrides": ["collector.time_budget_min=6"], "episodes": 200},  # ~30 min on a 2-core CPU
+    "full": {"overrides": ["collector.time_budget_min=60"], "episodes": 1000},
+    "smoke": {  # seconds: for tests
+        "overrides": [
+            "scenario=steady",
+            "env.num_envs=4",
+            "env.overrides.max_steps=30",
+            "collector.frames_per_batch=64",
+            "collector.total_frames=128",
+            "optim.batch_size=8",
+            "optim.ppo_epochs=1",
+            "replay.capacity=2000",
+            "replay.slice_len=8",
+            "eval.num_envs=8",
+        ],
+        "supervised": ["pretrain.episodes=4", "pretrain.bc_steps=5", "pretrain.critic_steps=2"],
+        "episodes": 8,
+    },
+}
+
+LEARNED: tuple[str, ...] = ("ddpg", "lstm_ddpg", "lstm_ddpg_supervised", "ppo")
+BASELINES: tuple[str, ...] = ("dp", "surge-cast", "upflow")
+ROWS: tuple[tuple[str, str, str], ...] = (
+    ("Min reward", "min", "{:.1f}"),
+    ("Max reward", "max", "{:.1f}"),
+    ("Average reward", "avg", "{:.1f}"),
+    ("Average steps", "steps", "{:.1f}"),
+    ("Reward per step", "rps", "{:.4f}"),
+    ("Convergent episodes", "conv", "{:.0f}"),
+    ("Success rate", "success", "{:.2%}"),
+)
+
+
+def _cells(summary: dict[str, float], convergent: int | None) -> dict[str, float | None]:
+    return {
+        "min": summary["min_reward"],
+        "max": summary["max_reward"],
+        "avg": summary["mean_reward"],
+        "steps": summary["mean_steps"],
+        "rps": summary["reward_per_step"],
+        "conv": convergent,
+        "success": summary["success_rate"],
+    }
+
+
+def _fmt(values: list[float | None], spec: str) -> str:
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return "/"
+    if len(vals) == 1:
+        return spec.format(vals[0])
+    return f"{spec.format(statistics.mean(vals))} ± {spec.format(statistics.stdev(vals))}"
+
+
+def reproduce(
+    profile: str = "quick",
+    *,
+    seeds: tuple[int, ...] = (0,),
+    out: str | os.PathLike | None = None,
+    scenario: str = "paper",
+) -> tuple[Path, str]:
+    """Trains and evaluates every method; writes ``table.md`` into a new report folder and returns it with the table.
+
+    Args:
+        profile: A key of :data:`PROFILES`.
+        seeds: Training seeds; each learned method is trained once per seed.
+        out: The report folder (must not exist); default ``runs/reproduce/<profile>``, suffixed if taken.
+        scenario: The scenario (the paper's by default; the ``smoke`` profile sets its own).
+
+    Returns:
+        ``(folder, markdown table)``.
+    """
+    from plume_rl.evaluation import convergence_from_log, evaluate
+    from plume_rl.runs import create_run_dir
+    from plume_rl.training.runner import train
+
+    if profile not in PROFILES:
+        raise ValueError(f"unknown profile {profile!r}; one of {', '.join(PROFILES)}")
+    if not seeds:
+        raise ValueError("give at least one seed")
+    prof = PROFILES[profile]
+    if out is None:
+        folder = create_run_dir(profile, "runs/reproduce")
+    else:
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=False)
+    overrides = [f"scenario={scenario}", *prof["overrides"], f"eval.episodes={prof['episodes']}"]
+    sc_over = _scenario_overrides(overrides)
+    scenario = next(o.split("=", 1)[1] for o in reversed(overrides) if o.startswith("scenario="))
+    cells: dict[str, list[dict[str, float | None]]] = {}
+    for name in LEARNED:
+        for s in seeds:
+            extra = prof.get("supervised", []) if name == "lstm_ddpg_supervised" else []
+            run_dir, summary = train(name, [*overrides, *extra, f"seed={s}"], root=folder / "runs")
+            log = run_dir / "episodes.csv"
+            conv = convergence_from_log(log) if log.is_file() else None
+            cells.setdefault(name, []).append(_cells(summary, conv))
+    for name in BASELINES:
+        report = evaluate(name, scenario, episodes=prof["episodes"], overrides=sc_over)
+        cells[name] = [_cells(report.summary, None)]
+    columns = ["dp", *LEARNED, *BASELINES[1:]]
+    header = "| | " + " | ".join(columns) + " |\n|---|" + "---:|" * len(columns) + "\n"
+    lines = []
+    for label, key, spec in ROWS:
+        row = []
+        for col in columns:
+            ours = _fmt([c[key] for c in cells[col]], spec)
+            paper = PAPER_TABLE.get(col, {}).get(key)
+            row.append(ours + (f" ({spec.format(paper)})" if paper is not None else ""))
+        lines.append(f"| {label} | " + " | ".join(row) + " |")
+    table = (
+        f"Profile '{profile}', scenario '{scenario}', seeds {list(seeds)}, {prof['episodes']} evaluation episodes; "
+        "the paper's Table I in brackets.\n\n" + header + "\n".join(lines) + "\n"
+    )
+    (folder / "table.md").write_text(table)
+    return folder, table
+
+
+def _scenario_overrides(overrides: list[str]) -> dict[str, Any]:
+    """The ``env.overrides.*`` items of a recipe override list, as scenario overrides."""
+    from plume_rl.config import parse_overrides
+
+    items = [o.removeprefix("env.overrides.") for o in overrides if o.startswith("env.overrides.")]
+    return parse_overrides(items)

@@ -1,0 +1,21 @@
+"""``plume-rl reproduce`` on the smoke profile: every column of Table I, the paper's numbers beside ours."""
+
+import pytest
+
+from plume_rl.cli import main
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def test_reproduce_smoke_profile(tmp_path, capsys):
+    out = tmp_path / "report"
+    assert main(["reproduce", "--profile", "smoke", "--seeds", "0", "1", "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    assert (out / "table.md").read_text() == table
+    for column in ("dp", "ddpg", "lstm_ddpg", "lstm_ddpg_supervised", "ppo", "surge-cast", "upflow"):
+        assert column in table
+    assert "(98.81%)" in table and "(13.10%)" in table  # the paper's success rates beside ours
+    assert " ± " in table  # two seeds: mean ± std
+    assert len(list((out / "runs").iterdir())) == 8  # 4 learned methods x 2 seeds
+    assert main(["reproduce", "--profile", "smoke", "--out", str(out)]) == 2  # never overwritten
+    assert main(["reproduce", "--profile", "nope"]) == 2
