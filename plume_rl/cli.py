@@ -271,7 +271,12 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         "reproduce",
         help="train and evaluate every method of Table I and print it beside the paper's numbers",
     )
-    rp.add_argument("--profile", default="quick", choices=sorted(PROFILES), help="budget (quick: ~30 min on 2 cores)")
+    rp.add_argument(
+        "--profile",
+        default="quick",
+        choices=sorted(PROFILES),
+        help="budget (quick: 4 x 6 min of training per seed, plus evaluation)",
+    )
     rp.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (mean ± std over them)")
     rp.add_argument("--scenario", default="paper")
     rp.add_argument("--out", default=None, help="report folder (must not exist); default runs/reproduce/<profile>")

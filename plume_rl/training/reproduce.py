@@ -33,7 +33,7 @@ PAPER_TABLE: dict[str, dict[str, float | None]] = {
 #: Budgets: recipe overrides applied to every learned method (``supervised``: to the supervised one only), and the
 #: evaluation size.
 PROFILES: dict[str, dict[str, Any]] = {
-    "quick": {"overrides": ["collector.time_budget_min=6"], "episodes": 200},  # ~30 min on a 2-core CPU
+    "quick": {"overrides": ["collector.time_budget_min=6"], "episodes": 200},  # 4 x 6 min of training + evaluation
     "full": {"overrides": ["collector.time_budget_min=60"], "episodes": 1000},
     "smoke": {  # seconds: for tests
         "overrides": [
