@@ -98,7 +98,6 @@ def _unique_names(names: Sequence[str]) -> list[str]:
 def _evaluate(args: argparse.Namespace) -> int:
     from plume_rl import load_scenario
     from plume_rl.evaluation import (
-        _safe_name,
         convergence_from_log,
         default_out_dir,
         evaluation_seed,
@@ -106,6 +105,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         prepare_evaluation,
         write_report,
     )
+    from plume_rl.files import safe_name
     from plume_rl.policies.registry import resolve_policy
 
     # Everything is checked, and every env and policy built, before the first episode runs.
@@ -132,7 +132,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         out = Path(args.out)
         if out.exists():
             raise FileExistsError(f"--out {out} exists; give a new folder (reports are never overwritten)")
-        dirs = [out] if len(specs) == 1 else [out / _safe_name(n) for n in names]
+        dirs = [out] if len(specs) == 1 else [out / safe_name(n, "policy") for n in names]
     else:
         dirs = [default_out_dir(n, sc.name, args.seed) for n in names]
     convergence: list[int | None] = []

@@ -24,7 +24,6 @@ import io
 import json
 import math
 import os
-import re
 import shutil
 import sys
 import time
@@ -43,6 +42,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from plume_rl.envs.plume_tracing import OUTCOMES
 from plume_rl.envs.scenario import Scenario
+from plume_rl.files import safe_name
 
 __all__ = [
     "EVAL_SEED_OFFSET",
@@ -420,10 +420,6 @@ def write_report(report: EvaluationReport, out_dir: str | os.PathLike) -> Path:
     return out
 
 
-def _safe_name(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._") or "policy"
-
-
 def default_out_dir(policy: str, scenario: str, seed: int, root: str | os.PathLike = "runs/eval") -> Path:
     """A report folder that does not exist yet: ``root/<policy>-<scenario>-seed<S>``, then ``-1``, ``-2``, ...
 
@@ -436,7 +432,7 @@ def default_out_dir(policy: str, scenario: str, seed: int, root: str | os.PathLi
     Returns:
         The first of the candidates that does not exist.
     """
-    base = Path(root) / f"{_safe_name(policy)}-{_safe_name(scenario)}-seed{seed}"
+    base = Path(root) / f"{safe_name(policy, 'policy')}-{safe_name(scenario, 'policy')}-seed{seed}"
     if not base.exists():
         return base
     i = 1

@@ -48,6 +48,7 @@ import torch
 import yaml
 
 from plume_rl.config import ConfigError, to_dict
+from plume_rl.files import safe_name
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -118,10 +119,6 @@ def _atomic_write_text(path: Path, text: str) -> Path:
 
 
 # ----------------------------------------------------------------------------------------------------- run folders
-def _safe_name(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("._") or "run"
-
-
 def create_run_dir(name: str, root: str | os.PathLike = "runs/train") -> Path:
     """Creates a new, empty run folder ``root/<name>``, or ``root/<name>-1``, ``-2``, ... if taken.
 
@@ -137,7 +134,7 @@ def create_run_dir(name: str, root: str | os.PathLike = "runs/train") -> Path:
     """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    base = _safe_name(name)
+    base = safe_name(name)
     i = 0
     while True:
         cand = root / (base if i == 0 else f"{base}-{i}")
@@ -519,7 +516,7 @@ class Checkpointer:
         if replay_buffers:
             replay_dir = self.dir / f"step-{step}.replay"
             for name, rb in replay_buffers.items():
-                save_replay_buffer(rb, replay_dir / _safe_name(name))
+                save_replay_buffer(rb, replay_dir / safe_name(name))
             data["replay_buffers"] = sorted(replay_buffers)
         path = _atomic_write(self.path(step), lambda f: torch.save(data, f))
         _atomic_write_text(self.dir / "last", json.dumps({"step": step, "file": path.name}) + "\n")
@@ -556,7 +553,7 @@ class Checkpointer:
             raise FileNotFoundError(f"{self.dir / 'last'} points to {path.name}, which does not exist")
         state = torch.load(path, map_location="cpu", weights_only=True)
         for name, rb in (replay_buffers or {}).items():
-            load_replay_buffer(rb, self.dir / f"step-{step}.replay" / _safe_name(name))
+            load_replay_buffer(rb, self.dir / f"step-{step}.replay" / safe_name(name))
         return state
 
 
