@@ -83,7 +83,11 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     elif x.kind == "gaussian":
         explore = gaussian_exploration(env.action_spec_unbatched, x.sigma_init, x.sigma_end, x.annealing_frames)
     else:
-        explore = ou_exploration(env.action_spec_unbatched, x.sigma_init, x.sigma_end, x.annealing_frames)
+        # the OU process has diffusion sigma_init; its scale eps anneals from 1 to sigma_end / sigma_init
+        eps_end = x.sigma_end / x.sigma_init if x.sigma_init > 0 else 0.0
+        explore = ou_exploration(
+            env.action_spec_unbatched, 1.0, min(eps_end, 1.0), x.annealing_frames, sigma=x.sigma_init
+        )
     policy = TensorDictSequential(actor, explore)
 
     # ---- Losses and optimisers: DDPG with target networks (SoftUpdate); circular behaviour cloning for pretraining

@@ -39,9 +39,11 @@ def _outputs_ok(run_dir):
     assert len(report.records) == 4
 
 
-@pytest.mark.parametrize("recipe", ["ddpg", "lstm_ddpg"])
-def test_recipe_runs_end_to_end(recipe, tmp_path):
-    extra = ["env.history=2"] if recipe == "ddpg" else []
+@pytest.mark.parametrize(
+    ("recipe", "exploration"), [("ddpg", "gaussian"), ("ddpg", "ou"), ("lstm_ddpg", "plume_epsilon")]
+)
+def test_recipe_runs_end_to_end(recipe, exploration, tmp_path):
+    extra = [f"exploration.kind={exploration}"] + (["env.history=2"] if recipe == "ddpg" else [])
     run_dir, summary = train(recipe, TINY + extra, root=tmp_path)
     assert 0.0 <= summary["success_rate"] <= 1.0
     _outputs_ok(run_dir)
