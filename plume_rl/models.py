@@ -16,6 +16,13 @@ The recurrent factories (the paper's LSTM-based DPG, Section V-C and VI-A) are b
 piece starts from the state *stored* at its first step (recurrent mode does not zero it: the primer's zeros at episode
 starts make this right, so keep the stored states in replay data).
 
+**Action frame.** ``frame="absolute"`` (the paper's) makes the output layer's ``π · tanh`` the heading itself.
+``frame="upflow"`` makes it the heading *relative to the upflow direction* measured at the vehicle,
+``action = wrap(atan2(-u_y, -u_x) + π · tanh(·))`` (read from the raw ``flow`` entry), so that a zero pre-activation
+steers upflow and casting is ±π/2; the critic then reads the action as ``(cos, sin)`` of that relative heading, which
+is continuous across ±π. The action written is always the absolute heading the env expects, so the policy file,
+the evaluation and the expert data are the same in both frames.
+
 Typical use::
 
     env = standard_transforms(make_env("paper", 16))
@@ -53,6 +60,8 @@ from torchrl.modules import (
 
 __all__ = [
     "ACTION_KEY",
+    "FLOW_KEY",
+    "FRAMES",
     "HEADING_HIGH",
     "HEADING_LOW",
     "input_dim",
@@ -69,6 +78,10 @@ __all__ = [
 
 #: The action entry every actor writes: the heading (rad).
 ACTION_KEY = "action"
+#: The raw flow reading (m/s) the upflow frame is measured from.
+FLOW_KEY = "flow"
+#: Action frames of the deterministic actors and critics.
+FRAMES = ("absolute", "upflow")
 #: Bounds of the heading written by the actors (rad).
 HEADING_LOW, HEADING_HIGH = -math.pi, math.pi
 
@@ -102,6 +115,48 @@ def _mlp(in_dim: int, out_dim: int, hidden: Sequence[int], activation: type[nn.M
 def _heading_tanh(in_key: NestedKey, out_key: NestedKey = ACTION_KEY) -> TanhModule:
     """Maps an unbounded pre-activation to a heading in ``[-π, π]`` (``π · tanh``)."""
     return TanhModule(in_keys=[in_key], out_keys=[out_key], low=HEADING_LOW, high=HEADING_HIGH)
+
+
+def _check_frame(frame: str) -> None:
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+
+
+class _UpflowHeading(nn.Module):
+    """``wrap(atan2(-u_y, -u_x) + relative)``: a heading relative to the upflow direction, made absolute (rad)."""
+
+    def forward(self, flow: torch.Tensor, relative: torch.Tensor) -> torch.Tensor:
+        upflow = torch.atan2(-flow[..., 1:2], -flow[..., 0:1])
+        heading = upflow + relative
+        return torch.atan2(torch.sin(heading), torch.cos(heading))
+
+
+class _RelativeActionFeatures(nn.Module):
+    """``(cos, sin)`` of the heading relative to the upflow direction: the critic's view of the action."""
+
+    def forward(self, flow: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        relative = action - torch.atan2(-flow[..., 1:2], -flow[..., 0:1])
+        return torch.cat([torch.cos(relative), torch.sin(relative)], dim=-1)
+
+
+def _heading_output(frame: str) -> list[TensorDictModuleBase]:
+    """The modules from ``action_param`` to ``action`` in ``frame``."""
+    _check_frame(frame)
+    if frame == "absolute":
+        return [_heading_tanh("action_param")]
+    return [
+        _heading_tanh("action_param", "action_relative"),
+        TensorDictModule(_UpflowHeading(), in_keys=[FLOW_KEY, "action_relative"], out_keys=[ACTION_KEY]),
+    ]
+
+
+def _action_input(frame: str, action_key: NestedKey, prefix: str) -> tuple[list[TensorDictModuleBase], NestedKey, int]:
+    """The modules that turn ``action_key`` into the critic's action input, that input's key and its width."""
+    _check_frame(frame)
+    if frame == "absolute":
+        return [], action_key, 1
+    key = f"{prefix}_action_features"
+    return [TensorDictModule(_RelativeActionFeatures(), in_keys=[FLOW_KEY, action_key], out_keys=[key])], key, 2
 
 
 def _lstm(
@@ -159,8 +214,9 @@ def mlp_actor(
     in_key: Keys = "observation",
     hidden: Sequence[int] = (256, 256),
     activation: type[nn.Module] = nn.ReLU,
+    frame: str = "absolute",
 ) -> TensorDictSequential:
-    """A deterministic MLP actor (DDPG): ``action = π · tanh(MLP(obs))``.
+    """A deterministic MLP actor (DDPG): ``action = π · tanh(MLP(obs))`` (relative to upflow in the upflow frame).
 
     Args:
         obs_dim: Width of the input (the sum of the ``in_key`` entries' widths, see :func:`input_dim`).
@@ -168,12 +224,13 @@ def mlp_actor(
             is one nested key).
         hidden: Hidden layer widths.
         activation: Hidden activation class.
+        frame: ``"absolute"`` or ``"upflow"`` (see the module docstring; reads ``flow`` too).
 
     Returns:
         A module reading ``in_key`` and writing ``action_param`` (pre-activation) and ``action`` ``(*B, 1)``.
     """
     net = TensorDictModule(_mlp(obs_dim, 1, hidden, activation), in_keys=_keys(in_key), out_keys=["action_param"])
-    return TensorDictSequential(net, _heading_tanh("action_param"))
+    return TensorDictSequential(net, *_heading_output(frame))
 
 
 def mlp_critic(
@@ -183,7 +240,8 @@ def mlp_critic(
     hidden: Sequence[int] = (256, 256),
     activation: type[nn.Module] = nn.ReLU,
     action_key: NestedKey = ACTION_KEY,
-) -> ValueOperator:
+    frame: str = "absolute",
+) -> TensorDictSequential:
     """An MLP Q-function ``Q(obs, action)`` (DDPG).
 
     Args:
@@ -192,12 +250,16 @@ def mlp_critic(
         hidden: Hidden layer widths.
         activation: Hidden activation class.
         action_key: The action entry (width 1).
+        frame: ``"absolute"`` (the heading as it is) or ``"upflow"`` (``(cos, sin)`` of the heading relative to the
+            upflow direction).
 
     Returns:
-        A ``ValueOperator`` reading ``(*in_key, action)`` and writing ``state_action_value`` ``(*B, 1)``.
+        A module reading ``(*in_key, action)`` and writing ``state_action_value`` ``(*B, 1)``.
     """
-    keys = [*_keys(in_key), action_key]
-    return ValueOperator(_mlp(obs_dim + 1, 1, hidden, activation), in_keys=keys, out_keys=["state_action_value"])
+    pre, action_in, width = _action_input(frame, action_key, "critic")
+    keys = [*_keys(in_key), action_in]
+    value = ValueOperator(_mlp(obs_dim + width, 1, hidden, activation), in_keys=keys, out_keys=["state_action_value"])
+    return TensorDictSequential(*pre, value)
 
 
 def mlp_value(
@@ -264,6 +326,7 @@ def lstm_actor(
     head: Sequence[int] = (64,),
     activation: type[nn.Module] = nn.ReLU,
     rec_key: str = "actor_rec",
+    frame: str = "absolute",
 ) -> TensorDictSequential:
     """The paper's actor LSTM: an LSTM with ``num_layers`` (2) layers, then a nonlinear output layer to a heading.
 
@@ -276,6 +339,7 @@ def lstm_actor(
         activation: Activation of the head.
         rec_key: Where the recurrent state lives: ``(rec_key, "h")``, ``(rec_key, "c")``, each
             ``(*B, num_layers, hidden_size)``.
+        frame: ``"absolute"`` or ``"upflow"`` (see the module docstring; reads ``flow`` too).
 
     Returns:
         A module reading ``in_key``, ``is_init`` and the state, writing ``actor_embed``, ``action_param``, ``action``
@@ -285,7 +349,7 @@ def lstm_actor(
     return TensorDictSequential(
         _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
         TensorDictModule(_mlp(hidden_size, 1, head, activation), in_keys=[embed], out_keys=["action_param"]),
-        _heading_tanh("action_param"),
+        *_heading_output(frame),
     )
 
 
@@ -299,6 +363,7 @@ def lstm_critic(
     head: Sequence[int] = (64,),
     activation: type[nn.Module] = nn.ReLU,
     rec_key: str = "critic_rec",
+    frame: str = "absolute",
 ) -> TensorDictSequential:
     """The paper's critic LSTM: an LSTM with ``num_layers`` (3) layers over ``obs ⊕ action``, then a nonlinear layer.
 
@@ -314,16 +379,20 @@ def lstm_critic(
         head: Hidden widths of the MLP after the LSTM.
         activation: Activation of the head.
         rec_key: Where the recurrent state lives; must differ from the actor's.
+        frame: ``"absolute"`` or ``"upflow"`` (the action as ``(cos, sin)`` relative to upflow, see
+            :func:`mlp_critic`).
 
     Returns:
         A module reading ``in_key``, ``action``, ``is_init`` and the state, writing ``critic_input``,
         ``critic_embed``, ``state_action_value`` ``(*B, 1)`` and ``("next", rec_key, "h" / "c")``.
     """
     prefix = rec_key.removesuffix("_rec")
-    cat = TensorDictModule(_Cat(), in_keys=[in_key, action_key], out_keys=[f"{prefix}_input"])
+    pre, action_in, width = _action_input(frame, action_key, prefix)
+    cat = TensorDictModule(_Cat(), in_keys=[in_key, action_in], out_keys=[f"{prefix}_input"])
     return TensorDictSequential(
+        *pre,
         cat,
-        _lstm(obs_dim + 1, hidden_size, num_layers, f"{prefix}_input", f"{prefix}_embed", rec_key),
+        _lstm(obs_dim + width, hidden_size, num_layers, f"{prefix}_input", f"{prefix}_embed", rec_key),
         TensorDictModule(
             _mlp(hidden_size, 1, head, activation), in_keys=[f"{prefix}_embed"], out_keys=["state_action_value"]
         ),

@@ -56,16 +56,20 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     # ---- Networks: the paper's shapes (actor LSTM 2 layers + head, critic LSTM 3 layers + head) or MLPs
     m = cfg.model
     if cfg.recurrent:
-        actor_kwargs = dict(obs_dim=obs_dim, hidden_size=m.lstm_hidden, num_layers=m.actor_layers, head=m.hidden)
+        actor_kwargs = dict(
+            obs_dim=obs_dim, hidden_size=m.lstm_hidden, num_layers=m.actor_layers, head=m.hidden, frame=m.frame
+        )
         actor = lstm_actor(**actor_kwargs)
-        critic = lstm_critic(obs_dim, hidden_size=m.lstm_hidden, num_layers=m.critic_layers, head=m.hidden)
+        critic = lstm_critic(
+            obs_dim, hidden_size=m.lstm_hidden, num_layers=m.critic_layers, head=m.hidden, frame=m.frame
+        )
         for primer in make_primers(actor):  # the actor's hidden state travels with the data
             env.append_transform(primer)
         builder = "plume_rl.models:lstm_actor"
     else:
-        actor_kwargs = dict(obs_dim=obs_dim, in_key=in_key, hidden=m.hidden)
+        actor_kwargs = dict(obs_dim=obs_dim, in_key=in_key, hidden=m.hidden, frame=m.frame)
         actor = mlp_actor(**actor_kwargs)
-        critic = mlp_critic(obs_dim, in_key=in_key, hidden=m.hidden)
+        critic = mlp_critic(obs_dim, in_key=in_key, hidden=m.hidden, frame=m.frame)
         builder = "plume_rl.models:mlp_actor"
     with torch.no_grad():  # materialise shapes once
         critic(actor(env.reset()))
@@ -114,7 +118,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
                     demos,
                     episodes=p.episodes,
                     seed=cfg.seed + 1,
-                    num_envs=cfg.env.num_envs,
+                    num_envs=p.num_envs,
+                    only_successful=p.only_successful,
                     history=cfg.env.history,
                     window=cfg.env.window,
                     overrides=cfg.env.overrides,
@@ -131,11 +136,15 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         expert_rb = make_replay_buffer(len(expert_data), None, slice_len=slice_len)
         expert_rb.extend(expert_data.select(*keys))
 
+    def expert_weight(frames_done: int) -> float:
+        """1 at the start of training, annealing linearly to 0 over ``pretrain.expert_frames``."""
+        if expert_rb is None or p.expert_frames <= 0:
+            return 0.0
+        return max(0.0, 1.0 - frames_done / p.expert_frames)
+
     def sample(frames_done: int) -> TensorDict:
         """A training batch: online data, with a share of expert data that anneals to 0 over ``expert_frames``."""
-        share = 0.0
-        if expert_rb is not None and p.expert_frames > 0:
-            share = p.expert_fraction * max(0.0, 1.0 - frames_done / p.expert_frames)
+        share = p.expert_fraction * expert_weight(frames_done)
         n_exp = round(share * n_batch) if len(rb) else n_batch
         parts = []
         if n_exp and expert_rb is not None:
@@ -144,20 +153,34 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             parts.append(rb.sample((n_batch - n_exp) * (slice_len or 1)))
         return torch.cat(parts, 0)
 
-    def ddpg_update(batch: TensorDict, *, actor_too: bool = True) -> dict[str, float]:
-        """One actor step (the critic's parameters are detached in the actor loss), one critic step, soft targets."""
+    bc = circular_bc_loss(actor) if expert_rb is not None else None
+
+    def expert_batch() -> TensorDict:
+        """Expert slices (or transitions) for the BC loss, one sequence in recurrent mode."""
+        batch = expert_rb.sample(n_batch * (slice_len or 1))
+        return batch.unsqueeze(0) if cfg.recurrent else batch
+
+    def ddpg_update(batch: TensorDict, *, actor_too: bool = True, bc_weight: float = 0.0) -> dict[str, float]:
+        """One actor step (the critic's parameters are detached in the actor loss; plus ``bc_weight`` times the BC
+        loss on expert data), one critic step, soft targets."""
         if cfg.recurrent:  # one long sequence; is_init marks the slice starts, for the target unrolls too
             batch = batch.unsqueeze(0)
             batch.set(("next", "is_init"), batch.get("is_init"))
         with set_recurrent_mode(cfg.recurrent):
             out = loss(batch)
+            loss_actor = out["loss_actor"]
+            if bc_weight > 0:
+                loss_bc = bc(expert_batch())["loss_bc"]
+                loss_actor = loss_actor + bc_weight * loss_bc
         result = {"loss_value": float(out["loss_value"].detach())}
         if actor_too:  # first: the critic's step below changes weights the actor loss's graph holds
             opt_actor.zero_grad()
-            out["loss_actor"].backward(retain_graph=True)
+            loss_actor.backward(retain_graph=True)
             torch.nn.utils.clip_grad_norm_(loss.actor_network_params.values(True, True), o.max_grad_norm)
             opt_actor.step()
             result["loss_actor"] = float(out["loss_actor"].detach())
+            if bc_weight > 0:
+                result["loss_bc"] = float(loss_bc.detach())
         opt_critic.zero_grad()
         out["loss_value"].backward()
         torch.nn.utils.clip_grad_norm_(loss.value_network_params.values(True, True), o.max_grad_norm)
@@ -192,18 +215,26 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         state = dict(Checkpointer.capture(modules, counters, generators), trajectory_ids=ids.state_dict())
         ckpt.save(state, counters["frames"], replay_buffers=buffers)
 
+    def interim_evaluation():
+        """The current actor, deterministic, on ``eval.interim_episodes`` evaluation episodes."""
+        spec = PolicySpec("interim", {"history": cfg.env.history, "window": cfg.env.window}, lambda _env: actor)
+        return evaluate(
+            spec,
+            cfg.scenario,
+            episodes=cfg.eval.interim_episodes,
+            seed=cfg.eval.seed,
+            num_envs=cfg.eval.num_envs,
+            overrides=cfg.env.overrides,
+        )
+
     # ---- Supervised pretraining on the expert data (Section VI-D): BC for the actor, TD for the critic
     if expert_rb is not None and not counters["pretrained"]:
-        bc = circular_bc_loss(actor)
         opt_bc = torch.optim.Adam(bc.parameters(), lr=p.lr)
         for g in opt_critic.param_groups:
             g["lr"] = p.lr
         for i in range(p.bc_steps):
-            batch = expert_rb.sample(n_batch * (slice_len or 1))
-            if cfg.recurrent:
-                batch = batch.unsqueeze(0)
             with set_recurrent_mode(cfg.recurrent):
-                out = bc(batch)
+                out = bc(expert_batch())
             opt_bc.zero_grad()
             out["loss_bc"].backward()
             opt_bc.step()
@@ -216,6 +247,9 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         for g in opt_critic.param_groups:
             g["lr"] = o.lr_critic
         counters["pretrained"] = 1
+        if cfg.eval.interim_episodes:  # the cloned policy alone, before any RL
+            rep = interim_evaluation()
+            logger.log({"pretrain/success_rate": rep.summary["success_rate"]}, step=0)
 
     # ---- Collector: batched env, exploration policy, the remaining frame budget
     remaining = cfg.collector.total_frames - counters["frames"]
@@ -258,8 +292,9 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         # updates
         losses: dict[str, list[float]] = {}
         if counters["frames"] >= cfg.collector.init_random_frames:
+            w_bc = p.bc_weight * expert_weight(counters["frames"])
             for _ in range(o.updates_per_batch):
-                for k, v in ddpg_update(sample(counters["frames"])).items():
+                for k, v in ddpg_update(sample(counters["frames"]), bc_weight=w_bc).items():
                     losses.setdefault(k, []).append(v)
                 counters["updates"] += 1
         counters["batches"] += 1
@@ -272,15 +307,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         if counters["batches"] % cfg.collector.checkpoint_every == 0:
             checkpoint()
         if next_eval and counters["frames"] >= next_eval:
-            spec = PolicySpec("interim", {"history": cfg.env.history, "window": cfg.env.window}, lambda _env: actor)
-            rep = evaluate(
-                spec,
-                cfg.scenario,
-                episodes=cfg.eval.interim_episodes,
-                seed=cfg.eval.seed,
-                num_envs=cfg.eval.num_envs,
-                overrides=cfg.env.overrides,
-            )
+            rep = interim_evaluation()
             logger.log({"eval/success_rate": rep.summary["success_rate"]}, step=counters["frames"])
             next_eval += cfg.eval.every_frames
         if budget_s and time.perf_counter() - start_time > budget_s:
@@ -289,6 +316,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     if collector is not None:
         collector.shutdown()
     checkpoint()
+    logger.log({"time/elapsed_s": time.perf_counter() - start_time}, step=counters["frames"])
 
     # ---- Final: the policy file, the evaluation protocol, the learning curve
     policy_path = run_dir / "policy.pt"

@@ -163,6 +163,48 @@ def test_collector_with_lstm_actor_and_exploration(kind):
         collector.shutdown()
 
 
+def _zero_output_layer(actor) -> None:
+    last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+    torch.nn.init.zeros_(last.weight)
+    torch.nn.init.zeros_(last.bias)
+
+
+@pytest.mark.parametrize("recurrent", [False, True])
+def test_upflow_frame_actor_steers_relative_to_the_measured_upflow(recurrent):
+    actor = lstm_actor(OBS, hidden_size=8, head=(8,), frame="upflow") if recurrent else mlp_actor(OBS, frame="upflow")
+    env = _recurrent_env(actor) if recurrent else make()
+    _zero_output_layer(actor)  # pre-activation 0: relative heading 0
+    with torch.no_grad():
+        td = actor(env.reset())
+    u = td["flow"]
+    assert wrap_heading(td["action"] - torch.atan2(-u[..., 1:], -u[..., :1])).abs().max() < 1e-5
+    # a relative heading of +pi/2 is the upflow direction turned a quarter left; the action stays in [-pi, pi]
+    td = env.reset()[:3]
+    td["flow"] = torch.tensor([[-1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    with torch.no_grad():
+        last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last.bias.fill_(math.atanh(0.5))  # pi * tanh = pi/2
+        heading = actor(td)["action"].squeeze(-1)
+    # upflow is 0 (flow along -x), pi (flow along +x) and -pi/2 (flow along +y)
+    assert wrap_heading(heading - torch.tensor([math.pi / 2, -math.pi / 2, 0.0])).abs().max() < 1e-5
+    assert in_heading_range(heading)
+
+
+def test_upflow_frame_critic_sees_the_relative_heading():
+    critic = mlp_critic(OBS, frame="upflow")
+    flow = torch.tensor([[1.0, 0.0], [0.0, -2.0]])
+    obs = torch.zeros(2, OBS)
+    upflow = torch.atan2(-flow[:, 1:], -flow[:, :1])
+    td = critic(TensorDict({"observation": obs, "flow": flow, "action": upflow}, [2]))
+    assert torch.allclose(td["critic_action_features"], torch.tensor([[1.0, 0.0], [1.0, 0.0]]), atol=1e-6)
+    # continuous across the wrap: headings pi - 1e-4 and -pi + 1e-4 are 2e-4 apart for the critic too
+    a = torch.tensor([[math.pi - 1e-4], [-math.pi + 1e-4]])
+    td = critic(TensorDict({"observation": obs, "flow": flow[:1].expand(2, 2), "action": a}, [2]))
+    assert (td["state_action_value"][0] - td["state_action_value"][1]).abs() < 1e-3
+    with pytest.raises(ValueError, match="frame"):
+        mlp_critic(OBS, frame="egocentric")
+
+
 def test_lstm_critic_and_ddpg_loss():
     actor, critic = lstm_actor(OBS, hidden_size=16, head=(16,)), lstm_critic(OBS, hidden_size=16, head=(16,))
     env = _recurrent_env(actor, critic)

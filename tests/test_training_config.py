@@ -46,11 +46,19 @@ def test_overrides_are_typed_and_nested():
         (["env.overrides.max_stepz=3"], "max_stepz"),  # scenario overrides are checked against the scenario
         (["pretrain.episodes=5", "pretrain.expert=oracle"], "pretrain.expert"),
         (["optim"], "expected KEY=VALUE"),
+        (["model.frame=egocentric"], "model.frame"),
+        (["pretrain.bc_weight=-1"], "bc_weight must be"),
     ],
 )
 def test_bad_values_are_errors_naming_the_key(overrides, match):
     with pytest.raises(ConfigError, match=match):
         load_recipe("lstm_ddpg", overrides)
+
+
+def test_the_upflow_frame_is_only_for_ddpg():
+    assert load_recipe("ddpg", ["model.frame=upflow"]).model.frame == "upflow"
+    with pytest.raises(ConfigError, match="model.frame"):
+        load_recipe("ppo", ["model.frame=upflow"])
 
 
 def test_missing_files_are_errors(tmp_path):

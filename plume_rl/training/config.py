@@ -81,12 +81,16 @@ class ModelConfig:
         lstm_hidden: LSTM hidden size.
         actor_layers: LSTM layers of the actor (paper: 2).
         critic_layers: LSTM layers of the critic (paper: 3).
+        frame: Action frame of the DDPG actors and critics: ``absolute`` (the paper's: the output is the heading) or
+            ``upflow`` (the output is the heading relative to the measured upflow direction; see
+            :mod:`plume_rl.models`).
     """
 
     hidden: tuple[int, ...] = (256, 256)
     lstm_hidden: int = 64
     actor_layers: int = 2
     critic_layers: int = 3
+    frame: Literal["absolute", "upflow"] = "absolute"
 
     def __post_init__(self) -> None:
         if not self.hidden or any(h < 1 for h in self.hidden):
@@ -222,12 +226,19 @@ class PretrainConfig:
         bc_steps: Behaviour-cloning updates of the actor before training.
         critic_steps: TD updates of the critic on the expert data before training.
         expert_fraction: Share of each training batch drawn from the expert data during the first frames.
-        expert_frames: Frames over which ``expert_fraction`` anneals to 0.
+        expert_frames: Frames over which ``expert_fraction`` and ``bc_weight`` anneal to 0.
+        bc_weight: Weight of a behaviour-cloning term on expert data added to the actor loss during training
+            (TD3+BC style, Fujimoto & Gu 2021; 0: none, the paper's setting).
+        num_envs: Vehicles run side by side while collecting the demonstrations.
+        only_successful: Keep only the expert episodes that found the source.
     """
 
     demos: str | None = None
     expert: str = "dp"
     episodes: int = 0
+    bc_weight: float = 0.0
+    num_envs: int = 64
+    only_successful: bool = False
     lr: float = 1e-3
     bc_steps: int = 0
     critic_steps: int = 0
@@ -240,6 +251,8 @@ class PretrainConfig:
         if not 0 <= self.expert_fraction <= 1:
             raise ValueError(f"expert_fraction must be in [0, 1], got {self.expert_fraction}")
         _positive("lr", self.lr)
+        _non_negative("bc_weight", self.bc_weight)
+        _positive("num_envs", self.num_envs)
 
     @property
     def enabled(self) -> bool:
@@ -321,6 +334,8 @@ class RecipeConfig:
             raise ValueError(
                 f"optim.batch_size ({self.optim.batch_size}) is larger than replay.capacity ({self.replay.capacity})"
             )
+        if self.algorithm in ("ppo", "lstm_ppo") and self.model.frame != "absolute":
+            raise ValueError(f"model.frame: {self.model.frame!r} is for the DDPG recipes; PPO acts in the absolute frame")
         if self.algorithm in ("ppo", "lstm_ppo") and self.pretrain.critic_steps:
             raise ValueError("pretrain.critic_steps applies to the DDPG recipes only (PPO has no Q critic)")
 
