@@ -85,6 +85,7 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--set", nargs="*", default=[], metavar="RECIPE:KEY=VALUE", help="per-recipe overrides")
+    ap.add_argument("--baselines", nargs="*", default=list(BASELINES), help="classical baselines to score (none: skip)")
     ap.add_argument("--out", default="runs/quality_bars")
     args = ap.parse_args()
 
@@ -115,7 +116,7 @@ def main() -> None:
     from plume_rl.evaluation import evaluate
 
     base = {}
-    for name in BASELINES:
+    for name in args.baselines:
         s = evaluate(name, "paper", episodes=args.episodes).summary
         base[name] = {"success": s["success_rate"], "steps": s["mean_steps"], "found_steps": s["mean_steps_found"]}
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": base}, indent=1))

@@ -8,6 +8,7 @@ collected, and the critic from zero.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections import deque
@@ -169,9 +170,10 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         with set_recurrent_mode(cfg.recurrent):
             out = loss(batch)
             loss_actor = out["loss_actor"]
-            if bc_weight > 0:
+            bc_weight = bc_weight if actor_too else 0.0
+            if bc_weight > 0:  # TD3+BC: the Q term over its mean magnitude, plus the weighted BC loss
                 loss_bc = bc(expert_batch())["loss_bc"]
-                loss_actor = loss_actor + bc_weight * loss_bc
+                loss_actor = loss_actor / loss_actor.detach().abs().clamp_min(1e-3) + bc_weight * loss_bc
         result = {"loss_value": float(out["loss_value"].detach())}
         if actor_too:  # first: the critic's step below changes weights the actor loss's graph holds
             opt_actor.zero_grad()
@@ -192,8 +194,10 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     ckpt = Checkpointer(run_dir)
     logger = MetricLogger(run_dir)
     ids = TrajectoryIds()
-    counters = {"frames": 0, "episodes": 0, "updates": 0, "batches": 0, "pretrained": 0}
+    counters = {"frames": 0, "episodes": 0, "updates": 0, "batches": 0, "pretrained": 0, "best_success": -1.0}
+    best_actor = copy.deepcopy(actor)  # the actor of the best intermediate evaluation (eval.keep_best)
     modules = {
+        "best_actor": best_actor,
         "actor": actor,
         "critic": critic,
         "loss": loss,
@@ -222,7 +226,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             spec,
             cfg.scenario,
             episodes=cfg.eval.interim_episodes,
-            seed=cfg.eval.seed,
+            seed=cfg.eval.validation_seed,  # validation episodes: the final test episodes stay unseen
             num_envs=cfg.eval.num_envs,
             overrides=cfg.env.overrides,
         )
@@ -293,8 +297,9 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         losses: dict[str, list[float]] = {}
         if counters["frames"] >= cfg.collector.init_random_frames:
             w_bc = p.bc_weight * expert_weight(counters["frames"])
+            actor_too = counters["frames"] > o.actor_delay_frames
             for _ in range(o.updates_per_batch):
-                for k, v in ddpg_update(sample(counters["frames"]), bc_weight=w_bc).items():
+                for k, v in ddpg_update(sample(counters["frames"]), actor_too=actor_too, bc_weight=w_bc).items():
                     losses.setdefault(k, []).append(v)
                 counters["updates"] += 1
         counters["batches"] += 1
@@ -308,7 +313,11 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             checkpoint()
         if next_eval and counters["frames"] >= next_eval:
             rep = interim_evaluation()
-            logger.log({"eval/success_rate": rep.summary["success_rate"]}, step=counters["frames"])
+            success = rep.summary["success_rate"]
+            logger.log({"eval/validation_success_rate": success}, step=counters["frames"])
+            if success >= counters["best_success"]:
+                counters["best_success"] = success
+                best_actor.load_state_dict(actor.state_dict())
             next_eval += cfg.eval.every_frames
         if budget_s and time.perf_counter() - start_time > budget_s:
             break
@@ -318,17 +327,28 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     checkpoint()
     logger.log({"time/elapsed_s": time.perf_counter() - start_time}, step=counters["frames"])
 
-    # ---- Final: the policy file, the evaluation protocol, the learning curve
+    # ---- Final: the policy file (the last actor, or the best by validation), the evaluation protocol, the curve
     policy_path = run_dir / "policy.pt"
-    if not policy_path.exists():
-        save_policy(
-            policy_path,
-            actor,
-            builder=builder,
-            builder_kwargs={k: list(v) if isinstance(v, tuple) else v for k, v in actor_kwargs.items()},
-            transforms={"history": cfg.env.history, "window": cfg.env.window},
-            metadata={"recipe": cfg.name, "frames": counters["frames"], "episodes": counters["episodes"]},
-        )
+    keep_best = cfg.eval.keep_best and counters["best_success"] >= 0
+    finals = {"policy.pt": best_actor if keep_best else actor}
+    if keep_best:
+        finals["policy-last.pt"] = actor
+    for file_name, final_actor in finals.items():
+        if not (run_dir / file_name).exists():
+            save_policy(
+                run_dir / file_name,
+                final_actor,
+                builder=builder,
+                builder_kwargs={k: list(v) if isinstance(v, tuple) else v for k, v in actor_kwargs.items()},
+                transforms={"history": cfg.env.history, "window": cfg.env.window},
+                metadata={
+                    "recipe": cfg.name,
+                    "frames": counters["frames"],
+                    "episodes": counters["episodes"],
+                    "selected": "best validation" if final_actor is best_actor else "last",
+                    "validation_success_rate": counters["best_success"] if final_actor is best_actor else None,
+                },
+            )
     report = evaluate(  # deterministic actions, fixed evaluation episodes
         str(policy_path),
         cfg.scenario,
@@ -342,7 +362,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         write_report(report, eval_dir)
     if counters["episodes"]:
         plot_learning_curve(run_dir / "episodes.csv", run_dir / "learning_curve.png")
-    logger.log({"eval/success_rate": report.summary["success_rate"]}, step=counters["frames"])
+    logger.log({"eval/test_success_rate": report.summary["success_rate"]}, step=counters["frames"])
     logger.close()
     return report.summary
 

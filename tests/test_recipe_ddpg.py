@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import torch
 import torchrl.collectors
 
 from plume_rl.cli import main
@@ -64,6 +65,28 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path):
     rows = [line.split(",") for line in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
     bc = [float(v) for _, k, v in rows if k == "pretrain/loss_bc"]
     assert len(bc) >= 2 and bc[-1] < bc[0]
+
+
+def _metric(run_dir, key):
+    rows = [line.split(",") for line in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
+    return [float(v) for _, k, v in rows if k == key]
+
+
+def test_upflow_frame_bc_term_actor_delay_and_keep_best(tmp_path):
+    over = [*TINY, "pretrain.episodes=8", "pretrain.bc_steps=20", "pretrain.critic_steps=5", "pretrain.num_envs=8"]
+    over += ["model.frame=upflow", "pretrain.bc_weight=1.0", "pretrain.expert_frames=10000"]
+    over += ["optim.actor_delay_frames=128", "eval.every_frames=64", "eval.interim_episodes=8", "eval.keep_best=true"]
+    run_dir, _ = train("lstm_ddpg_supervised", over, root=tmp_path)
+    _outputs_ok(run_dir)
+    # the actor (and its BC term) only learns after the first 128 frames: 2 of the 4 batches
+    assert len(_metric(run_dir, "train/loss_actor")) == len(_metric(run_dir, "train/loss_bc")) == 2
+    assert len(_metric(run_dir, "train/loss_value")) == 4
+    # policy.pt is the actor of the best validation evaluation; the last one is kept beside it
+    validation = _metric(run_dir, "eval/validation_success_rate")
+    assert len(validation) == 4
+    best = torch.load(run_dir / "policy.pt", weights_only=False)["metadata"]
+    assert best["selected"] == "best validation" and best["validation_success_rate"] == max(validation)
+    assert torch.load(run_dir / "policy-last.pt", weights_only=False)["metadata"]["selected"] == "last"
 
 
 class _Killed(RuntimeError):

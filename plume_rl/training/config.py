@@ -112,6 +112,8 @@ class OptimConfig:
         batch_size: Sequences (recurrent) or transitions (MLP) per update (paper: 32 episodes).
         updates_per_batch: Gradient updates per collected batch.
         max_grad_norm: Gradient clipping norm.
+        actor_delay_frames: DDPG: frames collected before the actor's first update; until then only the critic
+            learns, the values of the (pretrained) policy, so that an untrained critic cannot undo the pretraining.
         clip_epsilon: PPO clip ``ε``.
         gae_lambda: PPO GAE ``λ``.
         entropy_coef: PPO entropy bonus.
@@ -125,6 +127,7 @@ class OptimConfig:
     batch_size: int = 32
     updates_per_batch: int = 1
     max_grad_norm: float = 10.0
+    actor_delay_frames: int = 0
     clip_epsilon: float = 0.2
     gae_lambda: float = 0.95
     entropy_coef: float = 1e-3
@@ -141,6 +144,7 @@ class OptimConfig:
         if not 0 < self.clip_epsilon < 1:
             raise ValueError(f"clip_epsilon must be in (0, 1), got {self.clip_epsilon}")
         _non_negative("entropy_coef", self.entropy_coef)
+        _non_negative("actor_delay_frames", self.actor_delay_frames)
 
 
 @dataclass(frozen=True)
@@ -227,8 +231,9 @@ class PretrainConfig:
         critic_steps: TD updates of the critic on the expert data before training.
         expert_fraction: Share of each training batch drawn from the expert data during the first frames.
         expert_frames: Frames over which ``expert_fraction`` and ``bc_weight`` anneal to 0.
-        bc_weight: Weight of a behaviour-cloning term on expert data added to the actor loss during training
-            (TD3+BC style, Fujimoto & Gu 2021; 0: none, the paper's setting).
+        bc_weight: Weight of a behaviour-cloning term on expert data added to the actor loss during training, as
+            in TD3+BC (Fujimoto & Gu 2021): the actor loss becomes ``-Q / mean|Q| + bc_weight · BC`` (0: none, the
+            paper's setting).
         num_envs: Vehicles run side by side while collecting the demonstrations.
         only_successful: Keep only the expert episodes that found the source.
     """
@@ -269,7 +274,11 @@ class EvalConfig:
         every_frames: Frames between intermediate evaluations (0: none).
         interim_episodes: Episodes of each intermediate evaluation.
         num_envs: Vehicles per evaluation wave.
-        seed: Evaluation seed (``0 <= seed < 2**20``).
+        seed: Evaluation seed of the final evaluation (``0 <= seed < 2**20``): the test episodes.
+        validation_seed: Evaluation seed of the intermediate evaluations: validation episodes, disjoint from the
+            test episodes, so that choosing a policy by them does not look at the test.
+        keep_best: Save as ``policy.pt`` the actor of the best intermediate evaluation (ties: the later one), not the
+            last one; the last actor is saved as ``policy-last.pt``.
     """
 
     episodes: int = 1000
@@ -277,14 +286,21 @@ class EvalConfig:
     interim_episodes: int = 100
     num_envs: int = 100
     seed: int = 0
+    validation_seed: int = 1
+    keep_best: bool = False
 
     def __post_init__(self) -> None:
         _positive("episodes", self.episodes)
         _non_negative("every_frames", self.every_frames)
         _positive("interim_episodes", self.interim_episodes)
         _positive("num_envs", self.num_envs)
-        if not 0 <= self.seed < 1 << 20:
-            raise ValueError(f"seed must be in [0, 2**20), got {self.seed}")
+        for name in ("seed", "validation_seed"):
+            if not 0 <= getattr(self, name) < 1 << 20:
+                raise ValueError(f"{name} must be in [0, 2**20), got {getattr(self, name)}")
+        if self.validation_seed == self.seed:
+            raise ValueError(f"validation_seed must differ from seed ({self.seed}): the test episodes stay unseen")
+        if self.keep_best and not self.every_frames:
+            raise ValueError("keep_best needs intermediate evaluations: set eval.every_frames > 0")
 
 
 @dataclass(frozen=True)
