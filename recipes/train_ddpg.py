@@ -162,8 +162,10 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         return batch.unsqueeze(0) if cfg.recurrent else batch
 
     def ddpg_update(batch: TensorDict, *, actor_too: bool = True, bc_weight: float = 0.0) -> dict[str, float]:
-        """One actor step (the critic's parameters are detached in the actor loss; plus ``bc_weight`` times the BC
-        loss on expert data), one critic step, soft targets."""
+        """One actor step, one critic step, soft target updates.
+
+        The critic's parameters are detached in the actor loss; ``bc_weight > 0`` adds the BC loss on expert data.
+        """
         if cfg.recurrent:  # one long sequence; is_init marks the slice starts, for the target unrolls too
             batch = batch.unsqueeze(0)
             batch.set(("next", "is_init"), batch.get("is_init"))

@@ -351,7 +351,9 @@ class RecipeConfig:
                 f"optim.batch_size ({self.optim.batch_size}) is larger than replay.capacity ({self.replay.capacity})"
             )
         if self.algorithm in ("ppo", "lstm_ppo") and self.model.frame != "absolute":
-            raise ValueError(f"model.frame: {self.model.frame!r} is for the DDPG recipes; PPO acts in the absolute frame")
+            raise ValueError(
+                f"model.frame: {self.model.frame!r} is for the DDPG recipes; PPO acts in the absolute frame"
+            )
         if self.algorithm in ("ppo", "lstm_ppo") and self.pretrain.critic_steps:
             raise ValueError("pretrain.critic_steps applies to the DDPG recipes only (PPO has no Q critic)")
 
