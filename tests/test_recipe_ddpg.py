@@ -6,9 +6,12 @@ import pytest
 import torch
 import torchrl.collectors
 
+import plume_rl.training.replay
 from plume_rl.cli import main
+from plume_rl.demos import TRAJ_KEY
 from plume_rl.evaluation import evaluate, read_training_log
 from plume_rl.runs import Checkpointer
+from plume_rl.training.replay import make_replay_buffer
 from plume_rl.training.runner import train
 
 TINY = [
@@ -53,14 +56,26 @@ def test_recipe_runs_end_to_end(recipe, exploration, tmp_path):
     assert (run_dir / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_supervised_recipe_pretrains_from_the_expert(tmp_path):
+def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
+    buffers = []  # every replay buffer the recipe makes
+
+    def recording(*args, **kwargs):
+        buffers.append(make_replay_buffer(*args, **kwargs))
+        return buffers[-1]
+
+    monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
     over = [*TINY, "pretrain.episodes=8", "pretrain.bc_steps=60", "pretrain.critic_steps=10"]
-    over.append("pretrain.expert_frames=256")
+    over += ["pretrain.expert_frames=256", "pretrain.only_successful=false", "pretrain.num_envs=4"]
     run_dir, _ = train("lstm_ddpg_supervised", over, root=tmp_path)
     _outputs_ok(run_dir)
     # the expert's demonstrations were collected into the run, with negative ids
     meta = json.loads((run_dir / "demos" / "demos.json").read_text())
     assert meta["expert"] == "dp" and meta["episodes"] == 8 and meta["id_range"][1] == -1
+    # ... and fill the expert buffer: every transition, the 8 trajectories -1 ... -8; the online buffer has none
+    online, expert = buffers
+    ids = expert[:][TRAJ_KEY]
+    assert len(expert) == meta["steps"] and sorted(ids.unique().tolist()) == list(range(-8, 0))
+    assert (online[:][TRAJ_KEY] >= 0).all()
     # behaviour cloning lowered the BC loss
     rows = [line.split(",") for line in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
     bc = [float(v) for _, k, v in rows if k == "pretrain/loss_bc"]
@@ -74,6 +89,7 @@ def _metric(run_dir, key):
 
 def test_upflow_frame_bc_term_actor_delay_and_keep_best(tmp_path):
     over = [*TINY, "pretrain.episodes=8", "pretrain.bc_steps=20", "pretrain.critic_steps=5", "pretrain.num_envs=8"]
+    over.append("pretrain.only_successful=false")
     over += ["model.frame=upflow", "pretrain.bc_weight=1.0", "pretrain.expert_frames=10000"]
     over += ["optim.actor_delay_frames=128", "eval.every_frames=64", "eval.interim_episodes=8", "eval.keep_best=true"]
     run_dir, _ = train("lstm_ddpg_supervised", over, root=tmp_path)

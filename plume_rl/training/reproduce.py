@@ -33,7 +33,12 @@ PAPER_TABLE: dict[str, dict[str, float | None]] = {
 #: Budgets: recipe overrides applied to every learned method (``supervised``: to the supervised one only), and the
 #: evaluation size.
 PROFILES: dict[str, dict[str, Any]] = {
-    "quick": {"overrides": ["collector.time_budget_min=6"], "episodes": 200},  # 4 x 6 min of training + evaluation
+    # 10 min for the supervised recipe (its demonstrations and pretraining take ~2 of them), 5 for each other one
+    "quick": {
+        "overrides": ["collector.time_budget_min=5"],
+        "supervised": ["collector.time_budget_min=10"],
+        "episodes": 200,
+    },
     "full": {"overrides": ["collector.time_budget_min=60"], "episodes": 1000},
     "smoke": {  # seconds: for tests
         "overrides": [
