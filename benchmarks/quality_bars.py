@@ -12,11 +12,14 @@ protocol on ``--episodes`` evaluation episodes (seed 0: the same episodes for ev
 baselines are evaluated on the same episodes. ``--jobs 2`` trains two runs side by side, one thread each, so each
 run gets half of a 2-core machine: a conservative reading of "20 minutes on this 2-core CPU".
 
-It prints one row per run, the mean ± std per recipe, and each bar as PASS / MISS with its margin:
+It prints one row per run, the mean ± std per recipe, and each bar as PASS / MISS with its margin (``--report
+results.json ...`` prints them again from earlier runs, merged):
 
 1. supervised LSTM-DDPG: success ≥ 95 % (the paper: 98.81 %) within the budget;
 2. LSTM-DDPG ≥ DDPG in success, with fewer steps;
-3. convergent episodes fewer than the paper's (330 supervised, 183 LSTM-DDPG, 413 DDPG);
+3. convergent episodes fewer than the paper's (330 supervised, 183 LSTM-DDPG, 413 DDPG); the table also gives the
+   episodes until the 100-episode moving training success first reaches 90 %
+   (:func:`plume_rl.evaluation.episodes_to_success`);
 4. the supervised LSTM-DDPG beats every classical baseline in mean steps to the source (over the episodes that
    found it) at equal or better success.
 """
@@ -34,6 +37,7 @@ from pathlib import Path
 
 PAPER_CONVERGENCE = {"lstm_ddpg_supervised": 330, "lstm_ddpg": 183, "ddpg": 413}
 BASELINES = ("surge-cast", "infotaxis", "dp", "upflow")
+REACH_LEVEL = 0.9
 
 
 def _one_thread() -> None:
@@ -87,7 +91,16 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[], metavar="RECIPE:KEY=VALUE", help="per-recipe overrides")
     ap.add_argument("--baselines", nargs="*", default=list(BASELINES), help="classical baselines to score (none: skip)")
     ap.add_argument("--out", default="runs/quality_bars")
+    ap.add_argument("--report", nargs="+", metavar="RESULTS_JSON", help="only print the bars of earlier results")
     args = ap.parse_args()
+    if args.report:  # merge the runs and baselines of earlier invocations
+        results, base = [], {}
+        for path in args.report:
+            data = json.loads(Path(path).read_text())
+            results += data["runs"]
+            base.update(data["baselines"])
+        report(results, base)
+        return
 
     from plume_rl.runs import create_run_dir
     from plume_rl.training.config import load_recipe
@@ -121,29 +134,52 @@ def main() -> None:
         base[name] = {"success": s["success_rate"], "steps": s["mean_steps"], "found_steps": s["mean_steps_found"]}
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": base}, indent=1))
 
-    by = {r: [x for x in results if x["recipe"] == r] for r in args.recipes}
-    print("\n| recipe | seeds | success | mean steps | steps to the source | convergent episodes | training s |")
-    print("|---|---|---|---|---|---|---|")
+    report(results, base)
+
+
+def _reach(run: dict) -> int | None:
+    """Episodes until the run's 100-episode moving training success rate first reaches 90 %."""
+    from plume_rl.evaluation import episodes_to_success, read_training_log
+
+    log = Path(run["run_dir"]) / "episodes.csv"
+    return episodes_to_success(read_training_log(log).success, REACH_LEVEL) if log.is_file() else None
+
+
+def report(results: list[dict], base: dict[str, dict]) -> None:
+    """Prints the per-recipe table and the bars from the runs' results and the baselines' summaries."""
+    recipes = list(dict.fromkeys(x["recipe"] for x in results))
+    by = {r: [x for x in results if x["recipe"] == r] for r in recipes}
+    cols = ["recipe", "seeds", "success", "mean steps", "steps to the source", "convergent episodes"]
+    print("\n| " + " | ".join([*cols, "episodes to 90 %", "training s"]) + " |")
+    print("|---|---|---|---|---|---|---|---|")
     for r, rows in by.items():
         conv = [x["convergent"] for x in rows if x["convergent"] is not None]
+        reach = [_reach(x) for x in rows]
+        found = [x["found_steps"] for x in rows if x["found_steps"] == x["found_steps"]]  # NaN: nothing found
         print(
             f"| {r} | {len(rows)} | {_mean_std([x['success'] for x in rows])} | {_mean_std([x['steps'] for x in rows])}"
-            f" | {_mean_std([x['found_steps'] for x in rows])}"
-            f" | {_mean_std(conv) if conv else '/'} ({len(conv)} of {len(rows)} converged)"
+            f" | {_mean_std(found) if found else '/'}"
+            f" | {conv}"
+            f" | {reach}"
             f" | {_mean_std([x['train_s'] for x in rows if x['train_s'] is not None])} |"
         )
     for name, b in base.items():
-        print(f"| {name} (baseline) | - | {b['success']:.4g} | {b['steps']:.4g} | {b['found_steps']:.4g} | / | - |")
+        print(f"| {name} (baseline) | - | {b['success']:.4g} | {b['steps']:.4g} | {b['found_steps']:.4g} | / | / | - |")
 
     def mean(r: str, key: str) -> float:
-        return statistics.mean(x[key] for x in by[r])
+        vals = [x[key] for x in by[r] if x[key] == x[key]]
+        return statistics.mean(vals) if vals else float("nan")
 
     print("\nBars:")
     if "lstm_ddpg_supervised" in by:
         worst = min(x["success"] for x in by["lstm_ddpg_supervised"])
         m = mean("lstm_ddpg_supervised", "success")
+        slowest = max(x["train_s"] or 0.0 for x in by["lstm_ddpg_supervised"]) / 60
         verdict = "PASS" if m >= 0.95 else "MISS"
-        print(f"1. supervised success >= 95%: {verdict} (mean {m:.2%}, worst seed {worst:.2%})")
+        print(
+            f"1. supervised success >= 95%: {verdict} (mean {m:.2%}, worst seed {worst:.2%}; "
+            f"longest training {slowest:.1f} min)"
+        )
     if {"lstm_ddpg", "ddpg"} <= by.keys():
         ds = mean("lstm_ddpg", "success") - mean("ddpg", "success")
         dk = mean("lstm_ddpg", "steps") - mean("ddpg", "steps")

@@ -53,6 +53,7 @@ __all__ = [
     "check_training_seed",
     "convergence_from_log",
     "convergent_episode",
+    "episodes_to_success",
     "default_out_dir",
     "evaluate",
     "evaluation_seed",
@@ -776,6 +777,35 @@ def convergent_episode(success: Sequence[float | bool], *, window: int = 50, ban
     if not off.any():
         return window
     return window + int(np.flatnonzero(off)[-1]) + 1
+
+
+def episodes_to_success(success: Sequence[float | bool], level: float, *, window: int = 100) -> int | None:
+    """The first episode at which a training run's moving success rate reaches ``level``.
+
+    With the moving rate ``m_t`` of :func:`convergent_episode` over ``window`` episodes, the answer is the smallest
+    ``t >= window`` with ``m_t >= level``. Unlike :func:`convergent_episode` it does not ask the rate to stay there:
+    over thousands of short episodes a 50-episode window leaves any ±5-point band by chance (its standard error at
+    90 % success is 4.2 points), so the convergent episode of a long run lands near its end.
+
+    Args:
+        success: Per-episode success, in training order.
+        level: The success rate to reach, in ``[0, 1]``.
+        window: Episodes in the moving window (>= 1).
+
+    Returns:
+        The episode, or ``None`` when the rate never reaches ``level`` (or there are fewer than ``window`` episodes).
+    """
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise ValueError(f"window must be an integer >= 1, got {window!r}")
+    if not 0 <= level <= 1:
+        raise ValueError(f"level must be in [0, 1], got {level!r}")
+    x = np.asarray([float(v) for v in success], dtype=np.float64)
+    if x.size < window:
+        return None
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    m = (c[window:] - c[:-window]) / window
+    hit = np.flatnonzero(m >= level - 1e-9)
+    return window + int(hit[0]) if hit.size else None
 
 
 @dataclass(frozen=True)

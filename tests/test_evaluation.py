@@ -19,6 +19,7 @@ from plume_rl.evaluation import (
     convergence_from_log,
     convergent_episode,
     default_out_dir,
+    episodes_to_success,
     evaluate,
     evaluation_seed,
     markdown_table,
@@ -243,6 +244,21 @@ def test_convergent_episode_on_hand_made_sequences():
     for bad in (dict(window=0), dict(band=-0.1)):
         with pytest.raises(ValueError):
             convergent_episode([1, 0], **bad)
+
+
+def test_episodes_to_success_on_hand_made_sequences():
+    learning = [0] * 20 + [1] * 30
+    assert episodes_to_success(learning, 0.5, window=10) == 25  # episodes 16..25 hold 5 successes
+    assert episodes_to_success(learning, 1.0, window=10) == 30
+    assert episodes_to_success(learning, 0.0, window=10) == 10
+    assert episodes_to_success([0, 1] * 50, 0.6, window=10) is None  # the rate stays at 0.5
+    assert episodes_to_success([1] * 5, 0.5, window=10) is None  # fewer episodes than the window
+    # unlike the convergent episode, a later dip does not move it
+    dip = [1] * 50 + [0] * 10 + [1] * 40
+    assert episodes_to_success(dip, 0.9, window=10) == 10 and convergent_episode(dip, window=10) == 70
+    for bad in (dict(window=0), dict(level=1.5)):
+        with pytest.raises(ValueError):
+            episodes_to_success([1, 0], **{"level": 0.5, **bad})
 
 
 def write_log(path, outcomes, extra_column=True):

@@ -53,7 +53,13 @@ PROFILES: dict[str, dict[str, Any]] = {
             "replay.slice_len=8",
             "eval.num_envs=8",
         ],
-        "supervised": ["pretrain.episodes=4", "pretrain.bc_steps=5", "pretrain.critic_steps=2"],
+        "supervised": [
+            "pretrain.episodes=4",
+            "pretrain.only_successful=false",
+            "pretrain.num_envs=4",
+            "pretrain.bc_steps=5",
+            "pretrain.critic_steps=2",
+        ],
         "episodes": 8,
     },
 }
