@@ -58,6 +58,7 @@ __all__ = [
     "MetricLogger",
     "ProgressBar",
     "create_run_dir",
+    "finished_episodes",
     "load_config",
     "load_replay_buffer",
     "open_run_dir",
@@ -558,6 +559,37 @@ class Checkpointer:
 
 
 # ---------------------------------------------------------------------------------------------------------- metrics
+def finished_episodes(data: Any, dt: float, first_episode: int = 0) -> list[dict[str, Any]]:
+    """The ``episodes.csv`` rows of the episodes that ended in a collected batch, in the order they ended.
+
+    Args:
+        data: A collector batch, ``[B, T]`` (env rows × steps) or ``[T]``, with ``("next", "done")``,
+            ``("next", "outcome")``, ``("next", "episode_reward")`` (``RewardSum``) and ``("next", "time")`` (s).
+        dt: The env step (s); an episode's steps are its final time over ``dt``.
+        first_episode: Episodes logged before this batch; the rows are numbered from ``first_episode + 1``.
+
+    Returns:
+        One dict per finished episode: ``episode``, ``outcome`` (``found`` / ``lost`` / ``out`` / ``timeout``),
+        ``steps`` and ``reward`` (the undiscounted return). Episodes that end on the same step are in row order.
+    """
+    from plume_rl.envs.plume_tracing import OUTCOMES
+
+    nxt = data.get("next")
+    if nxt.ndim == 2:  # time-major, so that the rows come in the order the episodes ended
+        nxt = nxt.transpose(0, 1)
+    nxt = nxt.reshape(-1)
+    done = nxt.get("done").reshape(-1)
+    if not bool(done.any()):
+        return []
+    outcome = nxt.get("outcome").reshape(-1)[done].tolist()
+    reward = nxt.get("episode_reward").reshape(-1)[done].tolist()
+    steps = (nxt.get("time").reshape(-1)[done] / dt).round().long().tolist()
+    return [
+        {"episode": first_episode + i + 1, "outcome": OUTCOMES[o], "steps": k, "reward": r}
+        for i, (o, k, r) in enumerate(zip(outcome, steps, reward, strict=True))
+    ]
+
+
 def _check_key(key: Any) -> str:
     if not isinstance(key, str) or not key.startswith(METRIC_NAMESPACES) or key.endswith("/"):
         raise ValueError(f"metric key {key!r} must start with one of {list(METRIC_NAMESPACES)} and name a metric")

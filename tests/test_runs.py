@@ -17,6 +17,7 @@ from plume_rl.runs import (
     MetricLogger,
     ProgressBar,
     create_run_dir,
+    finished_episodes,
     load_config,
     load_replay_buffer,
     open_run_dir,
@@ -287,3 +288,20 @@ def test_plot_learning_curve(tmp_path):
     out = plot_learning_curve(tmp_path / "episodes.csv", tmp_path / "plots" / "curve.png", window=20)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in out.parent.iterdir()] == ["curve.png"]
+
+
+def test_finished_episodes_in_the_order_they_ended():
+    # two env rows x 4 steps: row 0 ends at step 3 (found), row 1 at steps 1 (lost) and 4 (timeout)
+    done = torch.tensor([[0, 0, 1, 0], [1, 0, 0, 1]], dtype=torch.bool).unsqueeze(-1)
+    outcome = torch.tensor([[0, 0, 1, 0], [2, 0, 0, 4]]).unsqueeze(-1)
+    time = torch.tensor([[1.0, 2.0, 3.0, 1.0], [1.0, 1.0, 2.0, 3.0]]).unsqueeze(-1) * 0.5
+    reward = torch.tensor([[0.0, 1.0, 101.0, 0.0], [-100.0, 0.0, 1.0, 2.0]]).unsqueeze(-1)
+    nxt = TensorDict({"done": done, "outcome": outcome, "time": time, "episode_reward": reward}, [2, 4])
+    rows = finished_episodes(TensorDict({"next": nxt}, [2, 4]), dt=0.5, first_episode=10)
+    assert rows == [
+        {"episode": 11, "outcome": "lost", "steps": 1, "reward": -100.0},
+        {"episode": 12, "outcome": "found", "steps": 3, "reward": 101.0},
+        {"episode": 13, "outcome": "timeout", "steps": 3, "reward": 2.0},
+    ]
+    none = TensorDict({"next": nxt.apply(torch.zeros_like)}, [2, 4])
+    assert finished_episodes(none, dt=0.5) == []
