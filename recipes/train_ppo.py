@@ -36,7 +36,7 @@ from plume_rl.envs.factory import make_env
 from plume_rl.evaluation import check_training_seed, evaluate, write_report
 from plume_rl.models import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
 from plume_rl.policies.checkpoint import save_policy
-from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, plot_learning_curve
+from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
 from plume_rl.training.config import RecipeConfig
 from plume_rl.training.losses import ppo_loss
 from plume_rl.transforms.observation import standard_transforms
@@ -162,16 +162,8 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         n = data.numel()
         frames += n
 
-        # episodes that finished in this batch, in the order they finished ([B, T] -> time-major)
-        step = data.get("next").transpose(0, 1)
-        done = step.get("done").squeeze(-1)
-        outcome = step.get("outcome").squeeze(-1)[done].cpu()
-        ep_reward = step.get("episode_reward").squeeze(-1)[done].cpu()
-        ep_steps = torch.round(step.get("time").squeeze(-1)[done] / dt).long().cpu()
-        records = [
-            {"episode": episodes + i + 1, "outcome": int(o), "steps": int(s), "reward": float(r)}
-            for i, (o, s, r) in enumerate(zip(outcome.tolist(), ep_steps.tolist(), ep_reward.tolist(), strict=True))
-        ]
+        # episodes that finished in this batch, in the order they finished
+        records = finished_episodes(data, dt, first_episode=episodes)
         episodes += len(records)
         logger.log_episodes(records)
 
@@ -202,14 +194,14 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
 
         # log
         now = time.perf_counter()
-        success = float((outcome == 1).float().mean()) if len(records) else math.nan
+        success = sum(r["outcome"] == "found" for r in records) / len(records) if records else math.nan
         metrics = {f"train/{k}": v / count for k, v in sums.items()}
         metrics["train/episodes"] = episodes
         metrics["train/updates"] = updates
-        if len(records):
+        if records:
             metrics["train/success_rate"] = success
-            metrics["train/episode_reward"] = float(ep_reward.mean())
-            metrics["train/episode_steps"] = float(ep_steps.float().mean())
+            metrics["train/episode_reward"] = sum(r["reward"] for r in records) / len(records)
+            metrics["train/episode_steps"] = sum(r["steps"] for r in records) / len(records)
         metrics["time/fps"] = n / max(now - t_batch, 1e-9)
         metrics["time/elapsed_s"] = elapsed + (now - start)
         logger.log(metrics, step=frames)
