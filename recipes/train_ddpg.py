@@ -27,12 +27,10 @@ from plume_rl.exploration import PlumeEpsilonGreedy, gaussian_exploration, ou_ex
 from plume_rl.models import input_dim, lstm_actor, lstm_critic, make_primers, mlp_actor, mlp_critic
 from plume_rl.policies.checkpoint import save_policy
 from plume_rl.policies.registry import PolicySpec, resolve_policy
-from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, plot_learning_curve
+from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
 from plume_rl.training.losses import circular_bc_loss, ddpg_loss
 from plume_rl.training.replay import TRAJ_KEY, TrajectoryIds, make_replay_buffer
 from plume_rl.transforms import standard_transforms
-
-OUTCOME_NAMES = {1: "found", 2: "lost", 3: "out", 4: "timeout"}
 
 
 def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a recipe reads top to bottom)
@@ -278,23 +276,16 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     )
     for data in collector or []:
         t0 = time.perf_counter()
+        # finished episodes of this batch, in the order they ended
+        rows = finished_episodes(data, sc.dt, first_episode=counters["episodes"])
+        counters["episodes"] += len(rows)
+        recent.extend(r["outcome"] == "found" for r in rows)
+        logger.log_episodes(rows)
         data = ids.assign(data.reshape(-1))
         rb.extend(data.select(*keys))
         frames = data.numel()
         counters["frames"] += frames
         explore.step(frames)
-        # finished episodes of this batch
-        done = data.get(("next", "done")).reshape(-1)
-        rows = []
-        if done.any():
-            outcome = data.get(("next", "outcome")).reshape(-1)[done].tolist()
-            ret = data.get(("next", "episode_reward")).reshape(-1)[done].tolist()
-            steps = (data.get(("next", "time")).reshape(-1)[done] / sc.dt).round().long().tolist()
-            for oc, r, k in zip(outcome, ret, steps, strict=True):
-                counters["episodes"] += 1
-                rows.append({"episode": counters["episodes"], "outcome": OUTCOME_NAMES[oc], "steps": k, "reward": r})
-                recent.append(oc == 1)
-            logger.log_episodes(rows)
         # updates
         losses: dict[str, list[float]] = {}
         if counters["frames"] >= cfg.collector.init_random_frames:
