@@ -2,8 +2,9 @@
 
 ``plume-rl run`` rolls out a baseline policy on a scenario and prints the episode outcomes; ``plume-rl evaluate``
 runs the evaluation protocol (fixed episodes, Table I's metrics) for one or more policies and writes their reports;
-``plume-rl scenarios`` lists the built-in scenarios; ``plume-rl record`` writes the simulator's plume to a
-recorded-plume file.
+``plume-rl scenarios`` lists the built-in scenarios; ``plume-rl record POLICY --out FILE.rrd`` records episodes for
+the rerun viewer and ``plume-rl record --out FILE.npz`` writes the simulator's plume to a recorded-plume file;
+``plume-rl view FILE.rrd`` opens a recording in the rerun viewer.
 
 Each subcommand is one ``_add_<name>(sub)`` function that adds its parser and sets ``func``; :func:`build_parser`
 calls them in turn. Errors a user can fix (``ValueError``, ``FileNotFoundError``, ``FileExistsError``) end the
@@ -59,11 +60,58 @@ def _scenarios(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from plume_rl.record import record_plume
+    out = Path(args.out)
+    if out.suffix == ".npz":  # the simulated plume as a recorded-plume file
+        if args.policy is not None or args.episodes is not None:
+            raise ValueError("--out FILE.npz records the plume alone: give no POLICY and no --episodes")
+        from plume_rl.record import record_plume
 
-    path = record_plume(args.scenario, steps=args.steps, grid=tuple(args.grid), seed=args.seed, path=args.out)
-    print(f"wrote {path}")
+        steps = 300 if args.steps is None else args.steps
+        grid = (101, 101) if args.grid is None else tuple(args.grid)
+        path = record_plume(
+            args.scenario, steps=steps, grid=grid, seed=args.seed, path=out, **_parse_overrides(args.set)
+        )
+        print(f"wrote {path}")
+        return 0
+    if out.suffix != ".rrd":
+        raise ValueError(f"--out must end in .rrd (episodes for rerun) or .npz (the plume), got '{out}'")
+    if args.steps is not None:
+        raise ValueError("--steps applies to --out FILE.npz; episodes run until they end")
+    from plume_rl.viz.rerun_log import record_episodes
+
+    summary = record_episodes(
+        args.policy or "dp",
+        args.scenario,
+        out=out,
+        episodes=10 if args.episodes is None else args.episodes,
+        seed=args.seed,
+        overrides=_parse_overrides(args.set),
+        flow_grid=(12, 12) if args.grid is None else tuple(args.grid),
+    )
+    outcomes = ", ".join(f"{o} ({k} steps)" for o, k in summary.episodes)
+    print(f"wrote {summary.path}: {len(summary.episodes)} episodes of '{summary.policy}': {outcomes}")
+    print(f"open it with: plume-rl view {summary.path}")
     return 0
+
+
+def _view(args: argparse.Namespace) -> int:
+    import shutil
+    import subprocess
+
+    path = Path(args.file)
+    if path.suffix != ".rrd":
+        raise ValueError(f"'{path}' is not a rerun recording (.rrd)")
+    if not path.is_file():
+        raise FileNotFoundError(f"no recording '{path}'")
+    viewer = Path(sys.executable).with_name("rerun")
+    exe = str(viewer) if viewer.is_file() else shutil.which("rerun")
+    if exe is None:
+        raise FileNotFoundError("the rerun viewer ('rerun', from rerun-sdk) is not on PATH")
+    cmd = [exe, str(path)]
+    if args.print_command:
+        print(" ".join(cmd))
+        return 0
+    return subprocess.call(cmd)
 
 
 def _parse_overrides(items: Sequence[str]) -> dict[str, Any]:
@@ -93,6 +141,21 @@ def _unique_names(names: Sequence[str]) -> list[str]:
         seen[n] = seen.get(n, 0) + 1
         out.append(n if seen[n] == 1 else f"{n}-{seen[n]}")
     return out
+
+
+def _rerun_files(rerun: str | None, episodes: int, names: Sequence[str]) -> list[Path | None]:
+    """The ``evaluate --rerun`` file of each policy (``FILE-<policy>.rrd`` for several), checked; ``None``: none."""
+    if rerun is None:
+        return [None] * len(names)
+    from plume_rl.files import safe_name
+    from plume_rl.viz.rerun_log import check_rrd_path
+
+    if episodes < 1:
+        raise ValueError(f"--rerun-episodes must be >= 1, got {episodes}")
+    base = check_rrd_path(rerun)
+    if len(names) == 1:
+        return [base]
+    return [check_rrd_path(base.with_name(f"{base.stem}-{safe_name(n, 'policy')}.rrd")) for n in names]
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -145,6 +208,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             except ValueError as e:
                 print(f"plume-rl: warning: no convergent episode for '{s.name}': {e}", file=sys.stderr)
         convergence.append(c)
+    rerun_files = _rerun_files(args.rerun, args.rerun_episodes, names)
     prepared = [
         prepare_evaluation(
             s,
@@ -159,8 +223,16 @@ def _evaluate(args: argparse.Namespace) -> int:
     ]
 
     reports = []
-    for prep, d, c in zip(prepared, dirs, convergence, strict=True):
-        report = dataclasses.replace(prep.run(progress=args.progress), convergent_episode=c)
+    for prep, d, c, rrd in zip(prepared, dirs, convergence, rerun_files, strict=True):
+        if rrd is None:
+            report = prep.run(progress=args.progress)
+        else:
+            from plume_rl.viz.rerun_log import rrd_file
+
+            with rrd_file(rrd, episodes=min(args.rerun_episodes, args.num_envs)) as logger:
+                report = prep.run(progress=args.progress, observer=logger)
+            print(f"{report.policy}: wrote {rrd} (the first {logger.episodes} episodes)", file=sys.stderr)
+        report = dataclasses.replace(report, convergent_episode=c)
         write_report(report, d)
         s = report.summary
         print(
@@ -234,8 +306,11 @@ def _train(args: argparse.Namespace) -> int:
     recipe, overrides = args.recipe, list(args.overrides)
     if recipe is not None and "=" in recipe:  # `plume-rl train key=value ...`: the default recipe with overrides
         recipe, overrides = None, [recipe, *overrides]
-    run_dir, summary = train(recipe, overrides, resume=args.resume, root=args.root)
+    episodes = args.rerun_episodes if args.rerun else 0
+    run_dir, summary = train(recipe, overrides, resume=args.resume, root=args.root, rerun_episodes=episodes)
     print(f"run {run_dir}: success rate {summary['success_rate']:.1%}, mean steps {summary['mean_steps']:.1f}")
+    if episodes:
+        print(f"recorded {episodes} episodes of the final policy: plume-rl view {run_dir / 'episodes.rrd'}")
     return 0
 
 
@@ -252,6 +327,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     tr.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="recipe values to replace")
     tr.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its last checkpoint")
     tr.add_argument("--root", default="runs/train", help="where new run folders go (default: runs/train)")
+    tr.add_argument(
+        "--rerun", action="store_true", help="after training, record episodes of the policy to RUN_DIR/episodes.rrd"
+    )
+    tr.add_argument("--rerun-episodes", type=int, default=4, help="episodes in that recording (default: 4)")
     tr.set_defaults(func=_train)
 
 
@@ -327,6 +406,13 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
         "runs/eval/<policy>-<scenario>-seed<S>, suffixed -1, -2, ... if taken",
     )
     ev.add_argument("--progress", action="store_true", help="print a line per wave on stderr")
+    ev.add_argument(
+        "--rerun",
+        default=None,
+        metavar="FILE.rrd",
+        help="also record the first episodes for the rerun viewer (several policies: FILE-<policy>.rrd)",
+    )
+    ev.add_argument("--rerun-episodes", type=int, default=4, help="episodes in the --rerun recording (default: 4)")
     ev.set_defaults(func=_evaluate)
 
 
@@ -336,13 +422,41 @@ def _add_scenarios(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_record(sub: argparse._SubParsersAction) -> None:
-    rec = sub.add_parser("record", help="record the simulated plume (concentration and flow) to an .npz file")
-    rec.add_argument("--scenario", default="paper")
-    rec.add_argument("--steps", type=int, default=300)
-    rec.add_argument("--grid", type=int, nargs=2, default=[101, 101], metavar=("NX", "NY"))
-    rec.add_argument("--seed", type=int, default=0)
-    rec.add_argument("--out", required=True, help="destination .npz (must not exist)")
+    from plume_rl.policies.registry import POLICY_NAMES
+
+    rec = sub.add_parser(
+        "record",
+        help="record episodes of a policy for rerun (--out FILE.rrd), or the simulated plume (--out FILE.npz)",
+        description="With --out FILE.rrd: runs POLICY (default dp) for --episodes evaluation episodes (default 10) "
+        "and saves the plume, flow, path, detections, the DP expert's maps and the signals per step for the rerun "
+        "viewer (docs/visualisation.md). With --out FILE.npz: records the simulated plume's concentration and flow "
+        "on a grid (docs/recorded-plumes.md).",
+    )
+    rec.add_argument(
+        "policy", nargs="?", default=None, help=f"{', '.join(POLICY_NAMES)}, a policy file or a run folder"
+    )
+    rec.add_argument("--scenario", default="paper", help="built-in name or YAML path (default: paper)")
+    rec.add_argument("--episodes", type=int, default=None, help=".rrd: episodes to record (default 10)")
+    rec.add_argument("--steps", type=int, default=None, help=".npz: env steps to record (default 300)")
+    rec.add_argument(
+        "--grid",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("NX", "NY"),
+        help=".npz: grid nodes (default 101 101); .rrd: flow arrows (default 12 12)",
+    )
+    rec.add_argument("--seed", type=int, default=0, help="evaluation seed (.rrd) or plume seed (.npz)")
+    rec.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario value")
+    rec.add_argument("--out", required=True, help="destination .rrd or .npz (must not exist)")
     rec.set_defaults(func=_record)
+
+
+def _add_view(sub: argparse._SubParsersAction) -> None:
+    vi = sub.add_parser("view", help="open a recording (.rrd) in the rerun viewer")
+    vi.add_argument("file", help="an .rrd file from plume-rl record, evaluate --rerun or train --rerun")
+    vi.add_argument("--print-command", action="store_true", help="print the viewer command instead of running it")
+    vi.set_defaults(func=_view)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -353,6 +467,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_evaluate(sub)
     _add_scenarios(sub)
     _add_record(sub)
+    _add_view(sub)
     _add_demos(sub)
     _add_train(sub)
     _add_reproduce(sub)

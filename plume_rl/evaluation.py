@@ -32,10 +32,11 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
@@ -46,6 +47,7 @@ from plume_rl.files import safe_name
 
 __all__ = [
     "EVAL_SEED_OFFSET",
+    "EpisodeObserver",
     "EpisodeRecord",
     "Evaluation",
     "EvaluationReport",
@@ -499,6 +501,22 @@ def markdown_table(reports: Sequence[EvaluationReport]) -> str:
 
 
 # ---------------------------------------------------------------------------------------------------------- evaluate
+class EpisodeObserver(Protocol):
+    """What :meth:`Evaluation.run` tells an observer (e.g. a rerun logger) about each wave."""
+
+    def on_reset(self, wave: int, env: EnvBase, policy: TensorDictModuleBase, td: TensorDictBase) -> None:
+        """Wave ``wave`` has just been reset; ``td`` holds its first observations."""
+        ...
+
+    def on_step(self, wave: int, step: int, td: TensorDictBase, active: torch.Tensor) -> None:
+        """Step ``step`` (1-based) was taken.
+
+        ``td`` holds the action and ``next``; ``active`` ``(B,)`` marks the rows whose episodes were still running
+        during the step (the rest have finished and are ignored).
+        """
+        ...
+
+
 @dataclass
 class Evaluation:
     """An evaluation whose inputs are all checked and whose env and policy are built: :meth:`run` runs it.
@@ -539,7 +557,7 @@ class Evaluation:
         return -(-self.episodes // self.num_envs)
 
     @torch.no_grad()
-    def _wave(self, w: int) -> tuple[list[EpisodeRecord], int]:
+    def _wave(self, w: int, observer: EpisodeObserver | None = None) -> tuple[list[EpisodeRecord], int]:
         env, policy, b = self.env, self.policy, self.num_envs
         sc = env.scenario
         env.set_seed(evaluation_seed(self.seed, w))
@@ -553,6 +571,8 @@ class Evaluation:
         ret = torch.zeros(b, device=dev)
         path = torch.zeros(b, device=dev)
         outcome = torch.zeros(b, dtype=torch.long, device=dev)
+        if observer is not None:
+            observer.on_reset(w, env, policy, td)
         limit = sc.max_steps + 1  # the env truncates every row at max_steps; one more is a safety margin
         n = 0
         while True:
@@ -566,6 +586,8 @@ class Evaluation:
             steps += active.long()
             done = nxt.get("done").reshape(b) & active
             outcome = torch.where(done, nxt.get("outcome").reshape(b), outcome)
+            if observer is not None:
+                observer.on_step(w, n, td, active)
             finished |= done
             if bool(finished.all()):
                 break
@@ -599,13 +621,15 @@ class Evaluation:
             )
         return out, n * b
 
-    def run(self, *, progress: bool = False) -> EvaluationReport:
+    def run(self, *, progress: bool = False, observer: EpisodeObserver | None = None) -> EvaluationReport:
         """Runs the waves and returns the report.
 
         Trained stochastic policies act deterministically (``ExplorationType.DETERMINISTIC``).
 
         Args:
             progress: Print one line per wave on stderr.
+            observer: Sees every wave's reset and steps (e.g. a
+                :class:`~plume_rl.viz.rerun_log.RerunEpisodeLogger`); ``None`` costs nothing.
         """
         records: list[EpisodeRecord] = []
         vehicle_steps = 0
@@ -615,7 +639,7 @@ class Evaluation:
         try:
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 for w in range(self.waves):
-                    recs, n = self._wave(w)
+                    recs, n = self._wave(w, observer)
                     records += recs
                     vehicle_steps += n
                     if progress:

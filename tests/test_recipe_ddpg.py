@@ -137,8 +137,16 @@ def test_resume_after_a_kill_continues_the_run(tmp_path, monkeypatch):
 
 
 def test_train_cli_and_bad_input(tmp_path, capsys):
-    assert main(["train", "ddpg", *TINY, "env.history=2", "--root", str(tmp_path)]) == 0
+    assert (
+        main(["train", "ddpg", *TINY, "env.history=2", "--root", str(tmp_path), "--rerun", "--rerun-episodes", "2"])
+        == 0
+    )
     assert "success rate" in capsys.readouterr().out
+    # --rerun: the final policy's first evaluation episodes, recorded in the run folder
+    from rerun.chunk import RrdReader
+
+    entities = {c.entity_path for c in RrdReader(tmp_path / "ddpg" / "episodes.rrd").stream().to_chunks()}
+    assert {"/episode_000/world/map/vehicle", "/episode_001/world/map/vehicle"} <= entities
     assert main(["train", "ddpg", "optim.lr_actr=1", "--root", str(tmp_path)]) == 2
     assert "optim.lr_actr" in capsys.readouterr().err
     assert main(["train", "nope", "--root", str(tmp_path)]) == 2

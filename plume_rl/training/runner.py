@@ -16,7 +16,10 @@ from typing import Any
 from plume_rl.config import from_dict, to_dict
 from plume_rl.training.config import RecipeConfig, load_recipe, recipe_dir
 
-__all__ = ["SCRIPTS", "load_script", "train"]
+__all__ = ["RERUN_FILE", "SCRIPTS", "load_script", "train"]
+
+#: The rerun recording ``train(..., rerun_episodes=n)`` writes into the run folder.
+RERUN_FILE = "episodes.rrd"
 
 #: The script that trains each algorithm, in the recipe folder.
 SCRIPTS: dict[str, str] = {
@@ -44,6 +47,7 @@ def train(
     *,
     resume: str | os.PathLike | None = None,
     root: str | os.PathLike = "runs/train",
+    rerun_episodes: int = 0,
 ) -> tuple[Path, dict[str, Any]]:
     """Trains a recipe in a new run folder, or resumes a run from its last checkpoint.
 
@@ -55,21 +59,42 @@ def train(
         overrides: ``key=value`` items applied to the recipe (not with ``resume``: a resumed run keeps its config).
         resume: A run folder to continue.
         root: Where new run folders are made (``<root>/<recipe name>``, suffixed ``-1``, ``-2``, ... if taken).
+        rerun_episodes: After training, record this many evaluation episodes of the final policy to
+            ``RUN_DIR/episodes.rrd`` for the rerun viewer (0: none; see :func:`plume_rl.viz.rerun_log.record_episodes`).
 
     Returns:
         ``(run_dir, summary)``: the run folder and the final evaluation's summary.
     """
     from plume_rl.runs import create_run_dir, load_config, open_run_dir, save_config
 
+    if isinstance(rerun_episodes, bool) or not isinstance(rerun_episodes, int) or rerun_episodes < 0:
+        raise ValueError(f"rerun_episodes must be an integer >= 0, got {rerun_episodes!r}")
     if resume is not None:
         if recipe is not None or overrides:
             raise ValueError("--resume continues a run with its saved config: give no recipe and no overrides")
         run_dir = open_run_dir(resume)
         cfg = from_dict(RecipeConfig, load_config(run_dir), source=str(run_dir / "config.yaml"))
+        if rerun_episodes:
+            from plume_rl.viz.rerun_log import check_rrd_path
+
+            check_rrd_path(run_dir / RERUN_FILE)
         script = load_script(cfg.algorithm)
-        return run_dir, script.main(cfg, run_dir, resume=True)
-    cfg = load_recipe(recipe if recipe is not None else "lstm_ddpg_supervised", overrides)
-    script = load_script(cfg.algorithm)
-    run_dir = create_run_dir(cfg.name, root)
-    save_config(run_dir, to_dict(cfg))
-    return run_dir, script.main(cfg, run_dir, resume=False)
+        summary = script.main(cfg, run_dir, resume=True)
+    else:
+        cfg = load_recipe(recipe if recipe is not None else "lstm_ddpg_supervised", overrides)
+        script = load_script(cfg.algorithm)
+        run_dir = create_run_dir(cfg.name, root)
+        save_config(run_dir, to_dict(cfg))
+        summary = script.main(cfg, run_dir, resume=False)
+    if rerun_episodes:
+        from plume_rl.viz.rerun_log import record_episodes
+
+        record_episodes(
+            run_dir,
+            cfg.scenario,
+            out=run_dir / RERUN_FILE,
+            episodes=rerun_episodes,
+            seed=cfg.eval.seed,
+            overrides=dict(cfg.env.overrides),
+        )
+    return run_dir, summary
