@@ -840,6 +840,8 @@ def _moving_average(x: np.ndarray, window: int) -> np.ndarray:
 def plot_learning_curve(episodes_csv: str | os.PathLike, out_png: str | os.PathLike, *, window: int = 50) -> Path:
     """Plots a training run's moving success rate and return against the episode number, as a PNG (atomically).
 
+    One run's :func:`plume_rl.viz.figures.learning_curves`, titled with the run folder's name.
+
     Args:
         episodes_csv: A training log (:func:`plume_rl.evaluation.read_training_log`).
         out_png: The image to write (replaced if it exists).
@@ -848,31 +850,7 @@ def plot_learning_curve(episodes_csv: str | os.PathLike, out_png: str | os.PathL
     Returns:
         ``out_png``.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from plume_rl.viz.figures import learning_curves
 
-    from plume_rl.evaluation import read_training_log
-
-    if window < 1:
-        raise ValueError(f"window must be >= 1, got {window}")
-    log = read_training_log(episodes_csv)
-    ep = np.asarray(log.episode, dtype=float)
-    success = np.asarray(log.success, dtype=float)
-    reward = np.asarray(log.reward, dtype=float)
-    fig = Figure(figsize=(7, 5), layout="constrained")
-    FigureCanvasAgg(fig)
-    ax1, ax2 = fig.subplots(2, 1, sharex=True)
-    if len(ep):
-        ax1.plot(ep, 100 * _moving_average(success, window), color="C0")
-        ax2.plot(ep, reward, color="C1", alpha=0.25, lw=0.8, label="episode")
-        ax2.plot(ep, _moving_average(reward, window), color="C1", label=f"mean of {window}")
-        ax2.legend(loc="lower right")
-    ax1.set_ylabel(f"success rate (%, last {window})")
-    ax1.set_ylim(-2, 102)
-    ax1.grid(alpha=0.3)
-    ax2.set_ylabel("return")
-    ax2.set_xlabel("episode")
-    ax2.grid(alpha=0.3)
-    ax1.set_title(Path(episodes_csv).parent.name or "training run")
-    out = Path(out_png)
-    return _atomic_write(out, lambda f: fig.savefig(f, format="png", dpi=100))
+    name = Path(episodes_csv).parent.name or "training run"
+    return learning_curves({name: episodes_csv}, out=out_png, window=window, title=name)

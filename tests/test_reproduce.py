@@ -17,5 +17,14 @@ def test_reproduce_smoke_profile(tmp_path, capsys):
     assert "(98.81%)" in table and "(13.10%)" in table  # the paper's success rates beside ours
     assert " ± " in table  # two seeds: mean ± std
     assert len(list((out / "runs").iterdir())) == 8  # 4 learned methods x 2 seeds
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    assert figures == [
+        "fig10_learning_supervised.png",
+        "fig11_learning_lstm_ddpg_ppo.png",
+        "fig6_plume_shapes.png",
+        "fig7_dp_trajectories.png",
+        "fig8_learning_ddpg_lstm_ddpg.png",
+        "fig9_trajectories_after_training.png",
+    ]
     assert main(["reproduce", "--profile", "smoke", "--out", str(out)]) == 2  # never overwritten
     assert main(["reproduce", "--profile", "nope"]) == 2

@@ -104,14 +104,17 @@ def reproduce(
     seeds: tuple[int, ...] = (0,),
     out: str | os.PathLike | None = None,
     scenario: str = "paper",
+    figures: bool = True,
 ) -> tuple[Path, str]:
-    """Trains and evaluates every method; writes ``table.md`` into a new report folder and returns it with the table.
+    """Trains and evaluates every method; writes ``table.md`` and the figures into a new report folder.
 
     Args:
         profile: A key of :data:`PROFILES`.
         seeds: Training seeds; each learned method is trained once per seed.
         out: The report folder (must not exist); default ``runs/reproduce/<profile>``, suffixed if taken.
         scenario: The scenario (the paper's by default; the ``smoke`` profile sets its own).
+        figures: Also draw Figs. 6–11 (:func:`plume_rl.viz.figures.paper_figures`, first seed's runs) into
+            ``<folder>/figures``.
 
     Returns:
         ``(folder, markdown table)``.
@@ -134,10 +137,12 @@ def reproduce(
     sc_over = _scenario_overrides(overrides)
     scenario = next(o.split("=", 1)[1] for o in reversed(overrides) if o.startswith("scenario="))
     cells: dict[str, list[dict[str, float | None]]] = {}
+    first_runs: dict[str, Path] = {}
     for name in LEARNED:
         for s in seeds:
             extra = prof.get("supervised", []) if name == "lstm_ddpg_supervised" else []
             run_dir, summary = train(name, [*overrides, *extra, f"seed={s}"], root=folder / "runs")
+            first_runs.setdefault(name, run_dir)
             log = run_dir / "episodes.csv"
             conv = convergence_from_log(log) if log.is_file() else None
             cells.setdefault(name, []).append(_cells(summary, conv))
@@ -159,6 +164,10 @@ def reproduce(
         "the paper's Table I in brackets.\n\n" + header + "\n".join(lines) + "\n"
     )
     (folder / "table.md").write_text(table)
+    if figures:
+        from plume_rl.viz.figures import paper_figures
+
+        paper_figures(first_runs, folder / "figures", scenario=scenario, overrides=sc_over)
     return folder, table
 
 
