@@ -29,7 +29,7 @@ import sys
 import time
 import uuid
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Protocol
@@ -160,7 +160,9 @@ class EpisodeRecord:
 
 
 @torch.no_grad()
-def run_episodes(env: EnvBase, policy, episodes: int, *, max_steps: int | None = None) -> list[EpisodeRecord]:
+def run_episodes(
+    env: EnvBase, policy: Callable[[TensorDictBase], TensorDictBase], episodes: int, *, max_steps: int | None = None
+) -> list[EpisodeRecord]:
     """Runs ``policy`` in the batched ``env`` until ``episodes`` episodes have finished.
 
     Every row of the batch runs episodes back to back (partial resets); the first ``episodes`` to finish are

@@ -52,6 +52,7 @@ from typing import Literal
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
 
 from plume_rl.policies.base import PlumePolicy
 from plume_rl.policies.blocks import BlockGrid
@@ -130,7 +131,7 @@ class InfotaxisPolicy(PlumePolicy):
 
     def __init__(
         self,
-        env,
+        env: EnvBase,
         *,
         blocks: tuple[int, int] = (50, 50),
         likelihood: Literal["gaussian", "turbulent"] = "gaussian",

@@ -25,6 +25,7 @@ import math
 
 import torch
 from tensordict import TensorDictBase
+from torchrl.envs import EnvBase
 
 from plume_rl.policies.base import PlumePolicy
 
@@ -71,7 +72,7 @@ class SurgeCastPolicy(PlumePolicy):
 
     def __init__(
         self,
-        env,
+        env: EnvBase,
         *,
         lambda_: float = 2.0,
         surge_offset: float = 0.0,
