@@ -1,5 +1,6 @@
 """The DDPG recipes end to end with tiny budgets: outputs, supervised pretraining, resume after a kill, the CLI."""
 
+import csv
 import json
 
 import pytest
@@ -31,6 +32,10 @@ TINY = [
 ]
 
 
+#: A training reward only the training env pays: half a point per step without a detection. Returns under eq. 28
+#: are whole numbers; training returns with steps off the plume are not.
+STEP_COST = {"no_detection": -0.5}
+
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
@@ -48,11 +53,17 @@ def _outputs_ok(run_dir):
 )
 def test_recipe_runs_end_to_end(recipe, exploration, tmp_path):
     extra = [f"exploration.kind={exploration}"] + (["env.history=2"] if recipe == "ddpg" else [])
+    if exploration == "ou":  # training rewards: the training env's only; the evaluation keeps eq. 28
+        extra += [f"env.train_reward.{k}={v}" for k, v in STEP_COST.items()]
     run_dir, summary = train(recipe, TINY + extra, root=tmp_path)
     assert 0.0 <= summary["success_rate"] <= 1.0
     _outputs_ok(run_dir)
     log = read_training_log(run_dir / "episodes.csv")
     assert len(log.success) >= 1
+    if exploration == "ou":
+        assert any(r != round(r) for r in log.reward)  # the step cost was paid in training
+        evaluated = [float(r["reward"]) for r in csv.DictReader((run_dir / "eval" / "episodes.csv").open())]
+        assert all(r == round(r) for r in evaluated)  # and not in the evaluation
     assert (run_dir / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
 
 

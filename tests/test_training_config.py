@@ -48,11 +48,20 @@ def test_overrides_are_typed_and_nested():
         (["optim"], "expected KEY=VALUE"),
         (["model.frame=egocentric"], "model.frame"),
         (["pretrain.bc_weight=-1"], "bc_weight must be"),
+        (["env.train_reward.detect=0.1"], "train_reward.detect: unknown reward"),
+        (["env.train_reward.found=big"], "train_reward.found must be a finite number"),
     ],
 )
 def test_bad_values_are_errors_naming_the_key(overrides, match):
     with pytest.raises(ConfigError, match=match):
         load_recipe("lstm_ddpg", overrides)
+
+
+def test_training_rewards_merge_into_the_training_env_only():
+    cfg = load_recipe("lstm_ddpg", ["env.overrides.reward.lost=-50", "env.train_reward.detection=0.1"])
+    assert cfg.env.training_overrides() == {"reward": {"lost": -50, "detection": 0.1}}
+    assert cfg.env.overrides == {"reward": {"lost": -50}}  # what the evaluations use
+    assert load_recipe("lstm_ddpg").env.training_overrides() == {}
 
 
 def test_the_upflow_frame_is_only_for_ddpg():

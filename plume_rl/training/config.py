@@ -13,6 +13,7 @@ batches of 32 episodes; actor LSTM with two hidden layers, critic LSTM with thre
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,17 +60,34 @@ class EnvConfig:
         history: ``(o, a)`` pairs in the ``history`` entry (the memoryless DDPG's input); 0 for none.
         window: Steps over which the course feature is measured.
         overrides: Scenario values to replace, e.g. ``{max_steps: 300}``.
+        train_reward: Rewards of the training env only, e.g. ``{detection: 0.1}``: keys of the scenario's
+            ``reward:`` section (eq. 28). The expert's demonstrations are collected with them too; every evaluation
+            (intermediate and final) keeps the scenario's rewards, so the reported rewards stay those of eq. 28.
     """
 
     num_envs: int = 16
     history: int = 0
     window: int = 5
     overrides: dict[str, Any] = field(default_factory=dict)
+    train_reward: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         _positive("num_envs", self.num_envs)
         _non_negative("history", self.history)
         _positive("window", self.window)
+        known = ("detection", "no_detection", "found", "lost", "out")
+        for key, value in self.train_reward.items():
+            if key not in known:
+                raise ValueError(f"train_reward.{key}: unknown reward; one of {list(known)}")
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise ValueError(f"train_reward.{key} must be a finite number, got {value!r}")
+
+    def training_overrides(self) -> dict[str, Any]:
+        """The scenario overrides of the training env: :attr:`overrides` with :attr:`train_reward` merged in."""
+        out = dict(self.overrides)
+        if self.train_reward:
+            out["reward"] = {**dict(out.get("reward", {})), **self.train_reward}
+        return out
 
 
 @dataclass(frozen=True)
