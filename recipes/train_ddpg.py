@@ -44,7 +44,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
 
     # ---- Environment: the standard observation stack (+ the (o, a) history for the memoryless DDPG)
     def make_train_env(seed: int):
-        base = make_env(cfg.scenario, cfg.env.num_envs, seed=seed, device=cfg.device, **cfg.env.overrides)
+        base = make_env(cfg.scenario, cfg.env.num_envs, seed=seed, device=cfg.device, **cfg.env.training_overrides())
         return standard_transforms(base, history=cfg.env.history, window=cfg.env.window)
 
     env = make_train_env(cfg.seed)
@@ -121,7 +121,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
                     only_successful=p.only_successful,
                     history=cfg.env.history,
                     window=cfg.env.window,
-                    overrides=cfg.env.overrides,
+                    overrides=cfg.env.training_overrides(),
                     expert_name=p.expert,
                 )
         expert_data, meta = read_demonstrations(demos)
@@ -251,9 +251,11 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         for g in opt_critic.param_groups:
             g["lr"] = o.lr_critic
         counters["pretrained"] = 1
-        if cfg.eval.interim_episodes:  # the cloned policy alone, before any RL
+        if cfg.eval.interim_episodes:  # the cloned policy alone, before any RL: a candidate for keep_best too
             rep = interim_evaluation()
             logger.log({"pretrain/success_rate": rep.summary["success_rate"]}, step=0)
+            counters["best_success"] = rep.summary["success_rate"]
+            best_actor.load_state_dict(actor.state_dict())
 
     # ---- Collector: batched env, exploration policy, the remaining frame budget
     remaining = cfg.collector.total_frames - counters["frames"]

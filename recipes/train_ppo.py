@@ -65,7 +65,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     torch.manual_seed(seed)
 
     # ---- env: base env (own generator), standard observation stack, LSTM primers when recurrent ------------
-    base_env = make_env(cfg.scenario, cfg.env.num_envs, seed=seed, device=cfg.device, **cfg.env.overrides)
+    base_env = make_env(cfg.scenario, cfg.env.num_envs, seed=seed, device=cfg.device, **cfg.env.training_overrides())
     env = standard_transforms(base_env, history=cfg.env.history, window=cfg.env.window)
     dt = base_env.scenario.dt
 

@@ -227,7 +227,10 @@ def trajectory_figure(
             src = rec.sources[rows[0]]
             ax.plot(src[0], src[1], marker="*", color="crimson", ms=12, ls="none")
             found = sum(report.records[r].outcome == "found" for r in rows)
-            ax.set_title(f"{label}: plume {j + 1}, source ({src[0]:.1f}, {src[1]:.1f}) m, {found}/{per_plume} found")
+            ax.set_title(
+                f"{label}, plume {j + 1}: {found}/{per_plume} found\nsource at ({src[0]:.1f}, {src[1]:.1f}) m",
+                fontsize=10,
+            )
             ax.set_xlabel("x (m)")
         axes[i, 0].set_ylabel("y (m)")
     fig.suptitle(title)
