@@ -2,9 +2,21 @@
 
 from __future__ import annotations
 
+import os
 import re
 
-__all__ = ["safe_name"]
+__all__ = ["default_file_mode", "safe_name"]
+
+
+def default_file_mode() -> int:
+    """The permissions a plain ``open(path, "w")`` would give a new file: ``0o666`` less the umask.
+
+    Files written atomically start as private temporary files (``0o600``); they get this mode before they are
+    renamed into place, so that figures, reports and checkpoints are as readable as any other file the user makes.
+    """
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
 
 
 def safe_name(text: str, default: str = "run") -> str:

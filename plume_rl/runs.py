@@ -48,7 +48,7 @@ import torch
 import yaml
 
 from plume_rl.config import ConfigError, to_dict
-from plume_rl.files import safe_name
+from plume_rl.files import default_file_mode, safe_name
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -107,6 +107,7 @@ def _atomic_write(path: Path, write, mode: str = "wb") -> Path:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

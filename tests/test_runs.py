@@ -12,6 +12,7 @@ from torchrl.data.replay_buffers.samplers import RandomSampler, SliceSampler
 from plume_rl import runs
 from plume_rl.config import ConfigError
 from plume_rl.evaluation import read_training_log
+from plume_rl.files import default_file_mode
 from plume_rl.runs import (
     Checkpointer,
     MetricLogger,
@@ -288,6 +289,8 @@ def test_plot_learning_curve(tmp_path):
     out = plot_learning_curve(tmp_path / "episodes.csv", tmp_path / "plots" / "curve.png", window=20)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert [p.name for p in out.parent.iterdir()] == ["curve.png"]
+    # written atomically, yet with the permissions of any file the user makes (not the temporary file's 0o600)
+    assert out.stat().st_mode & 0o777 == default_file_mode()
 
 
 def test_finished_episodes_in_the_order_they_ended():

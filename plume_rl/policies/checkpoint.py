@@ -31,6 +31,8 @@ from typing import Any
 import torch
 from tensordict.nn import TensorDictModuleBase
 
+from plume_rl.files import default_file_mode
+
 __all__ = ["POLICY_FORMAT", "POLICY_VERSION", "PolicyFileError", "load_policy", "save_policy"]
 
 #: The ``format`` entry of every policy file.
@@ -136,6 +138,7 @@ def save_policy(
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save(data, f)
+        os.chmod(tmp, default_file_mode())
         if path.exists():  # appeared while writing
             raise FileExistsError(f"{path} exists; refusing to overwrite it")
         os.replace(tmp, path)
