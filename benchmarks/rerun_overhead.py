@@ -46,11 +46,12 @@ def main() -> None:
     def memory() -> float:
         prep = prepare_evaluation(args.policy, args.scenario, **kw)
         rec = rr.RecordingStream("bench")
-        rec.memory_recording()
+        sink = rec.memory_recording()
         logger = RerunEpisodeLogger(rec, episodes=args.logged)
         t = time.perf_counter()
         prep.run(observer=logger)
         rec.flush()
+        sink.drain_as_bytes()
         return time.perf_counter() - t
 
     def file() -> float:
