@@ -55,7 +55,12 @@ def grid_points(
 
 
 def simulate(
-    scenario: str | os.PathLike | Scenario = "paper", *, steps: int, seed: int = 0, **overrides: Any
+    scenario: str | os.PathLike | Scenario = "paper",
+    *,
+    steps: int,
+    seed: int = 0,
+    spin_up: bool = True,
+    **overrides: Any,
 ) -> Iterator[tuple[PlumeModel, TensorDict]]:
     """Runs one simulated plume of a scenario and yields it after the spin-up and after each step.
 
@@ -63,6 +68,8 @@ def simulate(
         scenario: A built-in name, a YAML path or a :class:`Scenario` (with ``plume.model: filaments``).
         steps: Env steps to run after the spin-up.
         seed: Seed of the source position, the flow realisation and the filament noise.
+        spin_up: Spin the plume up for the scenario's ``plume.spin_up`` seconds first; if false, frame 0 is the
+            moment the source starts releasing (no filaments yet).
         **overrides: Scenario overrides, as for :func:`plume_rl.make_env`.
 
     Yields:
@@ -80,7 +87,7 @@ def simulate(
     lo = torch.tensor([sc.source.x[0], sc.source.y[0]])
     hi = torch.tensor([sc.source.x[1], sc.source.y[1]])
     source = lo + (hi - lo) * torch.rand(1, 2, generator=gen)
-    state = model.reset(1, dt=sc.dt, generator=gen, device=torch.device("cpu"), source=source)
+    state = model.reset(1, dt=sc.dt, generator=gen, device=torch.device("cpu"), source=source, spin_up=spin_up)
     yield model, state
     for _ in range(steps):
         state = model.step(state, sc.dt, generator=gen)

@@ -101,30 +101,28 @@ def plume_shapes(
     Raises:
         ValueError: If the scenario replays a recorded plume, or the moments are not increasing and positive.
     """
-    from plume_rl.envs.scenario import build_plume_model, load_scenario
+    from plume_rl.envs.scenario import load_scenario
+    from plume_rl.record import simulate
 
     sc = load_scenario(scenario, **(overrides or {}))
     if sc.plume.model != "filaments":
         raise ValueError(f"scenario '{sc.name}' replays a recorded plume; Fig. 6 needs a simulated one")
     if not 0 < moments[0] < moments[1]:
         raise ValueError(f"moments must be increasing and > 0, got {moments}")
-    model = build_plume_model(sc)
-    gen = torch.Generator().manual_seed(seed)
-    lo = torch.tensor([sc.source.x[0], sc.source.y[0]])
-    hi = torch.tensor([sc.source.x[1], sc.source.y[1]])
-    source = lo + (hi - lo) * torch.rand(1, 2, generator=gen)
-    state = model.reset(1, dt=sc.dt, generator=gen, device=torch.device("cpu"), source=source, spin_up=False)
+    frames = [max(1, round(m / sc.dt)) for m in moments]
     fig, axes = _figure(1, 2, (10, 4.6))
-    t, dt = 0.0, sc.dt
+    panels = iter(zip(axes[0], frames, "ab", strict=True))
+    ax, frame, tag = next(panels)
     with torch.no_grad():
-        for ax, moment, tag in zip(axes[0], moments, "ab", strict=True):
-            while t < moment - 1e-9:
-                state = model.step(state, dt, generator=gen)
-                t += dt
-            _draw_plume(ax, model, state, sc.rect, sc.sensor.threshold)
-            ax.plot(*source[0].tolist(), marker="*", color="crimson", ms=12, ls="none")
-            ax.set_title(f"({tag}) t = {t:.0f} s after the release starts")
-            ax.set_xlabel("x (m)")
+        for k, (model, state) in enumerate(simulate(sc, steps=frames[1], seed=seed, spin_up=False)):
+            if k == 0:
+                source = model.source(state)[0].tolist()
+            if k == frame:
+                _draw_plume(ax, model, state, sc.rect, sc.sensor.threshold)
+                ax.plot(*source, marker="*", color="crimson", ms=12, ls="none")
+                ax.set_title(f"({tag}) t = {k * sc.dt:.0f} s after the release starts")
+                ax.set_xlabel("x (m)")
+                ax, frame, tag = next(panels, (None, -1, ""))
     axes[0, 0].set_ylabel("y (m)")
     fig.suptitle(f"Plume shapes at an early and a late moment ('{sc.name}', seed {seed})")
     return _save(fig, out)
