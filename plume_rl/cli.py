@@ -301,7 +301,7 @@ def _add_demos(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from plume_rl.training.runner import train
+    from plume_rl.training.runner import RERUN_FILE, train
 
     recipe, overrides = args.recipe, list(args.overrides)
     if recipe is not None and "=" in recipe:  # `plume-rl train key=value ...`: the default recipe with overrides
@@ -310,7 +310,7 @@ def _train(args: argparse.Namespace) -> int:
     run_dir, summary = train(recipe, overrides, resume=args.resume, root=args.root, rerun_episodes=episodes)
     print(f"run {run_dir}: success rate {summary['success_rate']:.1%}, mean steps {summary['mean_steps']:.1f}")
     if episodes:
-        print(f"recorded {episodes} episodes of the final policy: plume-rl view {run_dir / 'episodes.rrd'}")
+        print(f"recorded {episodes} episodes of the final policy: plume-rl view {run_dir / RERUN_FILE}")
     return 0
 
 
