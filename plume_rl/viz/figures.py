@@ -53,19 +53,20 @@ def _save(fig: Any, out: str | os.PathLike) -> Path:
     return _atomic_write(Path(out), lambda f: fig.savefig(f, format="png", dpi=110))
 
 
-def _field(model: Any, state: TensorDictBase, rect: Any, n: int = 121) -> tuple[np.ndarray, list[float]]:
-    """Noise-free concentration of plume 0 on an ``n × n`` grid over ``rect``, and its imshow extent."""
-    xs = torch.linspace(rect.x_min, rect.x_max, n)
-    ys = torch.linspace(rect.y_min, rect.y_max, n)
-    gy, gx = torch.meshgrid(ys, xs, indexing="ij")
-    pts = torch.stack([gx.reshape(-1), gy.reshape(-1)], dim=-1).unsqueeze(0)
+def _field(model: Any, state: TensorDictBase, scenario: Any, n: int = 121) -> tuple[np.ndarray, list[float]]:
+    """Noise-free concentration of plume 0 on an ``n × n`` grid over the region, and its imshow extent."""
+    from plume_rl.record import grid_points
+
+    pts = grid_points(scenario, (n, n))[0].unsqueeze(0)
     with torch.no_grad():
         c = torch.cat([model.concentration(state[:1], pts[:, i : i + 4096])[0] for i in range(0, n * n, 4096)])
-    return c.reshape(n, n).numpy(), [rect.x_min, rect.x_max, rect.y_min, rect.y_max]
+    r = scenario.rect
+    return c.reshape(n, n).numpy(), [r.x_min, r.x_max, r.y_min, r.y_max]
 
 
-def _draw_plume(ax: Any, model: Any, state: TensorDictBase, rect: Any, threshold: float | None = None) -> None:
-    c, extent = _field(model, state, rect)
+def _draw_plume(ax: Any, model: Any, state: TensorDictBase, scenario: Any, threshold: float | None = None) -> None:
+    c, extent = _field(model, state, scenario)
+    rect = scenario.rect
     floor = max(float(c.max()) * 1e-4, 1e-12)
     ax.imshow(np.log10(np.maximum(c, floor)), origin="lower", extent=extent, cmap="Greys", alpha=0.55)
     if threshold is not None and float(c.max()) > threshold:
@@ -118,7 +119,7 @@ def plume_shapes(
             if k == 0:
                 source = model.source(state)[0].tolist()
             if k == frame:
-                _draw_plume(ax, model, state, sc.rect, sc.sensor.threshold)
+                _draw_plume(ax, model, state, sc, sc.sensor.threshold)
                 ax.plot(*source, marker="*", color="crimson", ms=12, ls="none")
                 ax.set_title(f"({tag}) t = {k * sc.dt:.0f} s after the release starts")
                 ax.set_xlabel("x (m)")
@@ -216,7 +217,7 @@ def trajectory_figure(
             ax = axes[i, j]
             rows = list(range(j * per_plume, (j + 1) * per_plume))
             last = max(rows, key=lambda r: len(rec.paths[r]))
-            _draw_plume(ax, base.model, rec.plumes[last], base.scenario.rect)
+            _draw_plume(ax, base.model, rec.plumes[last], base.scenario)
             for n, r in enumerate(rows):
                 path = np.asarray(rec.paths[r])
                 ax.plot(path[:, 0], path[:, 1], lw=1.4, color=_PATH_COLORS[n % len(_PATH_COLORS)])

@@ -125,7 +125,6 @@ class RerunEpisodeLogger:
         self.flow_every = flow_every
         self.max_filaments = max_filaments
         self.rows: list[int] = []
-        self.logged_steps: dict[int, int] = {}
         self._paths: dict[int, list[np.ndarray]] = {}
         self._detections: dict[int, list[np.ndarray]] = {}
         self._since: dict[int, float] = {}
@@ -136,7 +135,7 @@ class RerunEpisodeLogger:
         if wave != 0:
             self.rows = []
             return
-        self.env, self.policy = env, policy
+        self.policy = policy
         self.base = getattr(env, "base_env", env)
         sc = self.base.scenario
         self.dt, self.max_age = sc.dt, float(getattr(getattr(self.base.model, "params", None), "max_age", 150.0))
@@ -185,7 +184,6 @@ class RerunEpisodeLogger:
             self._paths[row] = []
             self._detections[row] = []
             self._since[row] = 0.0
-            self.logged_steps[row] = 0
         self._log_step(0, td, td, np.ones(len(self.rows), dtype=bool), reward=None)
 
     def on_step(self, wave: int, step: int, td: TensorDictBase, active: torch.Tensor) -> None:
@@ -220,7 +218,6 @@ class RerunEpisodeLogger:
             if not act[j]:
                 continue
             p = f"{episode_path(row)}/world/map"
-            self.logged_steps[row] = step
             self._paths[row].append(pos[row])
             rec.log(f"{p}/path", rr.LineStrips2D([np.asarray(self._paths[row])], colors=[[30, 30, 30]], radii=0.25))
             rec.log(f"{p}/vehicle", rr.Points2D([pos[row]], colors=[[0, 90, 200]], radii=0.9))
@@ -272,10 +269,9 @@ class RerunEpisodeLogger:
         return {
             "pi": self.policy.pi.reshape(shape).cpu().numpy(),
             "alpha": self.policy.alpha.reshape(shape).cpu().numpy(),
-            "_grid": grid,
         }
 
-    def _log_maps(self, p: str, maps: dict[str, Any], row: int) -> None:
+    def _log_maps(self, p: str, maps: dict[str, np.ndarray], row: int) -> None:
         for name in ("pi", "alpha"):
             self.rec.log(f"{p}/expert/{name}", rr.Image(_map_image(maps[name][row]), color_model="RGBA"))
 
