@@ -1,23 +1,32 @@
-# Algorithm 2 with DP-supervised pretraining (Section VI-D): the DP expert's demonstrations seed the replay buffer,
-# the actor is pretrained by behaviour cloning and the critic by TD on the expert data, and expert slices keep a
-# share of each batch during the first frames. The default recipe of `plume-rl train`; it stops after 20 minutes.
+# Algorithm 2 with DP-supervised pretraining (Section VI-D), made to keep what it is given: expert demonstrations
+# seed the replay buffer, the actor is pretrained by behaviour cloning on whole episodes and the critic by TD on the
+# expert data; then TD3+BC on mixed batches, the BC term and the expert share annealing to 0. The default recipe of
+# `plume-rl train`; it stops on its frame budget.
 #
 # Deviations from the paper, each measured in docs/training.md ("Tuning"):
+# - the learner is TD3 (twin Q heads, target-policy smoothing, delayed actor) with a decaying TD3+BC term;
+# - the critic is an LSTM trunk over the observation with LayerNorm Q heads on (embedding, action), and its
+#   state, like the actor's, is stored with the data (R2D2);
+# - the actor waits optim.actor_delay_frames while the critic learns the clone's own values;
 # - model.frame: upflow: the actor's output is the heading relative to the measured upflow direction;
 # - learning rates 10x the paper's (1e-4 / 1e-3);
 # - the final policy is the best of the intermediate evaluations, run on validation episodes (eval.keep_best).
 name: lstm_ddpg_supervised
 algorithm: lstm_ddpg
-description: "LSTM-based DPG with DP-expert supervision (the paper's best column), 20-minute budget"
+description: "LSTM-based DPG with expert supervision (the paper's best column), TD3+BC learner, frame budget"
 scenario: paper
 seed: 0
 env:
-  num_envs: 16
+  num_envs: 32
+  vehicles_per_plume: 4        # training env only: 8 plumes x 4 vehicles; evaluations keep one vehicle per plume
 model:
   lstm_hidden: 64
   actor_layers: 2            # paper: two hidden layers and a nonlinear output layer
-  critic_layers: 3           # paper: three hidden layers and a nonlinear layer
+  critic_layers: 1
   hidden: [64]
+  critic_hidden: [64, 64]
+  num_q: 2
+  layer_norm: true
   frame: upflow
 optim:
   lr_actor: 1.0e-4           # paper: 1e-5
@@ -26,26 +35,31 @@ optim:
   tau: 0.005
   batch_size: 32             # paper: 32 episodes (here: 32 slices of replay.slice_len steps)
   updates_per_batch: 8
+  actor_every: 2
+  policy_noise: 0.2
+  noise_clip: 0.5
+  actor_delay_frames: 20000
 collector:
   frames_per_batch: 1024
-  total_frames: 2000000      # the time budget ends the run first
-  time_budget_min: 20
+  total_frames: 300000
+  time_budget_min: 40        # a safety cap only
 replay:
   capacity: 500000
   slice_len: 32
 exploration:
   kind: plume_epsilon
 pretrain:
-  expert: dp
-  episodes: 200              # collected on the fly unless pretrain.demos names a folder from `plume-rl demos`
+  expert: surge-cast
+  episodes: 400              # collected on the fly unless pretrain.demos names a folder from `plume-rl demos`
   only_successful: true
   num_envs: 100
-  bc_steps: 1000
-  critic_steps: 600
+  bc_steps: 1500
+  critic_steps: 1000
   expert_fraction: 0.5
-  expert_frames: 50000
+  expert_frames: 150000
+  bc_weight: 1.0
 eval:
   episodes: 1000
-  every_frames: 50000
-  interim_episodes: 100
+  every_frames: 25000
+  interim_episodes: 200
   keep_best: true

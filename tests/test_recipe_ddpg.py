@@ -81,9 +81,10 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
     _outputs_ok(run_dir)
     # the expert's demonstrations were collected into the run, with negative ids
     meta = json.loads((run_dir / "demos" / "demos.json").read_text())
-    assert meta["expert"] == "dp" and meta["episodes"] == 8 and meta["id_range"][1] == -1
-    # ... and fill the expert buffer: every transition, the 8 trajectories -1 ... -8; the online buffer has none
-    online, expert = buffers
+    assert meta["expert"] == "surge-cast" and meta["episodes"] == 8 and meta["id_range"][1] == -1
+    # ... and fill the expert buffer (made anew whenever its LSTM states are recomputed): every transition, the 8
+    # trajectories -1 ... -8; the online buffer has none
+    online, expert = buffers[0], buffers[-1]
     ids = expert[:][TRAJ_KEY]
     assert len(expert) == meta["steps"] and sorted(ids.unique().tolist()) == list(range(-8, 0))
     assert (online[:][TRAJ_KEY] >= 0).all()

@@ -63,6 +63,9 @@ class EnvConfig:
         train_reward: Rewards of the training env only, e.g. ``{detection: 0.1}``: keys of the scenario's
             ``reward:`` section (eq. 28). The expert's demonstrations are collected with them too; every evaluation
             (intermediate and final) keeps the scenario's rewards, so the reported rewards stay those of eq. 28.
+        vehicles_per_plume: Vehicles sharing one plume realisation in the training env only (``num_envs`` must be
+            a multiple); one plume simulation then serves several episodes. Evaluations keep the protocol's one
+            vehicle per plume.
     """
 
     num_envs: int = 16
@@ -70,9 +73,15 @@ class EnvConfig:
     window: int = 5
     overrides: dict[str, Any] = field(default_factory=dict)
     train_reward: dict[str, float] = field(default_factory=dict)
+    vehicles_per_plume: int = 1
 
     def __post_init__(self) -> None:
         _positive("num_envs", self.num_envs)
+        _positive("vehicles_per_plume", self.vehicles_per_plume)
+        if self.num_envs % self.vehicles_per_plume:
+            raise ValueError(
+                f"num_envs ({self.num_envs}) must be a multiple of vehicles_per_plume ({self.vehicles_per_plume})"
+            )
         _non_negative("history", self.history)
         _positive("window", self.window)
         known = ("detection", "no_detection", "found", "lost", "out")
@@ -85,6 +94,8 @@ class EnvConfig:
     def training_overrides(self) -> dict[str, Any]:
         """The scenario overrides of the training env: :attr:`overrides` with :attr:`train_reward` merged in."""
         out = dict(self.overrides)
+        if self.vehicles_per_plume > 1:
+            out["vehicles_per_plume"] = self.vehicles_per_plume
         if self.train_reward:
             out["reward"] = {**dict(out.get("reward", {})), **self.train_reward}
         return out
@@ -102,6 +113,10 @@ class ModelConfig:
         frame: Action frame of the DDPG actors and critics: ``absolute`` (the paper's: the output is the heading) or
             ``upflow`` (the output is the heading relative to the measured upflow direction; see
             :mod:`plume_rl.models`).
+        critic_hidden: Hidden widths of each Q head of the DDPG critic (:func:`plume_rl.models.q_critic`); empty:
+            ``hidden``.
+        num_q: Q heads of the DDPG critic (2: TD3's clipped double Q; 1: DDPG).
+        layer_norm: LayerNorm in the Q heads (RLPD).
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -109,6 +124,9 @@ class ModelConfig:
     actor_layers: int = 2
     critic_layers: int = 3
     frame: Literal["absolute", "upflow"] = "absolute"
+    critic_hidden: tuple[int, ...] = ()
+    num_q: int = 1
+    layer_norm: bool = False
 
     def __post_init__(self) -> None:
         if not self.hidden or any(h < 1 for h in self.hidden):
@@ -116,6 +134,9 @@ class ModelConfig:
         _positive("lstm_hidden", self.lstm_hidden)
         _positive("actor_layers", self.actor_layers)
         _positive("critic_layers", self.critic_layers)
+        _positive("num_q", self.num_q)
+        if any(h < 1 for h in self.critic_hidden):
+            raise ValueError(f"critic_hidden must hold positive widths, got {list(self.critic_hidden)}")
 
 
 @dataclass(frozen=True)
@@ -132,6 +153,9 @@ class OptimConfig:
         max_grad_norm: Gradient clipping norm.
         actor_delay_frames: DDPG: frames collected before the actor's first update; until then only the critic
             learns, the values of the (pretrained) policy, so that an untrained critic cannot undo the pretraining.
+        actor_every: DDPG: critic updates per actor update (TD3's delayed policy updates; 1: DDPG).
+        policy_noise: DDPG: std (rad) of the target-policy smoothing noise (TD3; 0: DDPG).
+        noise_clip: DDPG: clip of that noise (rad).
         clip_epsilon: PPO clip ``ε``.
         gae_lambda: PPO GAE ``λ``.
         entropy_coef: PPO entropy bonus.
@@ -146,6 +170,9 @@ class OptimConfig:
     updates_per_batch: int = 1
     max_grad_norm: float = 10.0
     actor_delay_frames: int = 0
+    actor_every: int = 1
+    policy_noise: float = 0.0
+    noise_clip: float = 0.5
     clip_epsilon: float = 0.2
     gae_lambda: float = 0.95
     entropy_coef: float = 1e-3
@@ -163,16 +190,22 @@ class OptimConfig:
             raise ValueError(f"clip_epsilon must be in (0, 1), got {self.clip_epsilon}")
         _non_negative("entropy_coef", self.entropy_coef)
         _non_negative("actor_delay_frames", self.actor_delay_frames)
+        _positive("actor_every", self.actor_every)
+        _non_negative("policy_noise", self.policy_noise)
+        _non_negative("noise_clip", self.noise_clip)
 
 
 @dataclass(frozen=True)
 class CollectorConfig:
-    """Data collection and the training budget (whichever limit comes first ends training).
+    """Data collection and the training budget.
+
+    Training stops on the frame budget, so that a seed gives the same policy however busy the machine is. The time
+    limit is only a safety cap: a run that hits it stops early and says so in its summary (``stopped_by``).
 
     Attributes:
         frames_per_batch: Env steps (over all vehicles) per collected batch.
         total_frames: Frame budget.
-        time_budget_min: Wall-clock budget (minutes); 0 for none.
+        time_budget_min: Safety cap on the wall-clock time (minutes); 0 for none.
         init_random_frames: Frames collected with random actions before learning starts (DDPG).
         checkpoint_every: Collected batches between checkpoints (and one at the end).
     """
@@ -254,6 +287,14 @@ class PretrainConfig:
             paper's setting).
         num_envs: Vehicles run side by side while collecting the demonstrations.
         only_successful: Keep only the expert episodes that found the source.
+        dagger_rounds: DAgger rounds after behaviour cloning: the clone drives for ``dagger_frames`` frames, the
+            expert labels every step, and the actor is cloned for ``dagger_bc_steps`` more steps on the
+            demonstrations plus every labelled rollout so far. The rollouts also seed the replay buffer, so the
+            critic's pretraining sees the clone's own behaviour. With rounds, the expert keeps labelling the online
+            data during RL, and the BC term (``bc_weight``) reads those labels on every row of a batch, not only on
+            the demonstrations' rows.
+        dagger_frames: Frames the clone drives per DAgger round (they are not part of ``collector.total_frames``).
+        dagger_bc_steps: Behaviour-cloning steps per DAgger round.
     """
 
     demos: str | None = None
@@ -267,9 +308,13 @@ class PretrainConfig:
     critic_steps: int = 0
     expert_fraction: float = 0.0
     expert_frames: int = 0
+    dagger_rounds: int = 0
+    dagger_frames: int = 20_000
+    dagger_bc_steps: int = 500
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "bc_steps", "critic_steps", "expert_frames"):
+        _positive("dagger_frames", self.dagger_frames)
+        for name in ("episodes", "bc_steps", "critic_steps", "expert_frames", "dagger_rounds", "dagger_bc_steps"):
             _non_negative(name, getattr(self, name))
         if not 0 <= self.expert_fraction <= 1:
             raise ValueError(f"expert_fraction must be in [0, 1], got {self.expert_fraction}")

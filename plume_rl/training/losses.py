@@ -7,11 +7,13 @@ Headings are angles, so behaviour cloning compares them on the circle (``1 - cos
 from __future__ import annotations
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import BCLoss, ClipPPOLoss, DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.value import GAE
 
-__all__ = ["circular_bc_loss", "circular_distance", "ddpg_loss", "ppo_loss"]
+__all__ = ["circular_bc_loss", "circular_distance", "ddpg_loss", "masked_bc_loss", "ppo_loss"]
 
 
 def circular_distance(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -41,6 +43,40 @@ def ddpg_loss(
 def circular_bc_loss(actor: TensorDictModuleBase) -> BCLoss:
     """``BCLoss`` of a deterministic heading actor against the ``action`` stored in the data (e.g. the DP expert's)."""
     return BCLoss(actor, loss_function=circular_distance)
+
+
+def masked_bc_loss(
+    actor: TensorDictModuleBase,
+    batch: TensorDictBase,
+    *,
+    recurrent: bool,
+    target_key: str = "action",
+    mask_key=("collector", "mask"),
+) -> torch.Tensor:
+    """The mean circular distance between the actor's heading and a stored one, over the real steps.
+
+    Args:
+        actor: A deterministic heading actor.
+        batch: ``[N]`` transitions, or ``[B, T]`` sequences (each from its stored state at ``t = 0``, e.g. whole
+            episodes from :func:`plume_rl.training.replay.pad_episodes`); ``mask_key`` marks real steps if present.
+        recurrent: Run the actor in recurrent mode over ``[B, T]``.
+        target_key: The heading to clone: ``action`` (demonstrations) or the expert's labels
+            (:data:`plume_rl.training.dagger.EXPERT_ACTION_KEY`).
+        mask_key: The entry marking real steps.
+
+    Returns:
+        The scalar loss.
+    """
+    target = batch.get(target_key)
+    td = batch.copy()
+    with set_recurrent_mode(recurrent):
+        actor(td)
+    dist = circular_distance(td.get("action"), target)
+    mask = batch.get(mask_key, None)
+    if mask is None:
+        return dist.mean()
+    mask = mask.reshape(dist.shape).to(dist.dtype)
+    return (dist * mask).sum() / mask.sum().clamp_min(1.0)
 
 
 def ppo_loss(

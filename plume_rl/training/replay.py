@@ -17,7 +17,19 @@ from torchrl.data import LazyTensorStorage, RandomSampler, SliceSampler, TensorD
 
 from plume_rl.demos import TRAJ_KEY
 
-__all__ = ["TRAJ_KEY", "TrajectoryIds", "make_replay_buffer", "prioritized_replay_available"]
+__all__ = [
+    "MASK_KEY",
+    "TRAJ_KEY",
+    "TrajectoryIds",
+    "episode_bounds",
+    "pad_episodes",
+    "make_replay_buffer",
+    "prioritized_replay_available",
+    "recompute_states",
+]
+
+#: Real (True) vs padded (False) steps of a padded batch (``SliceSampler(pad_output=True)``, :func:`pad_episodes`).
+MASK_KEY = ("collector", "mask")
 
 
 def prioritized_replay_available() -> bool:
@@ -38,6 +50,7 @@ def make_replay_buffer(
     alpha: float = 0.6,
     beta: float = 0.4,
     device: torch.device | str = "cpu",
+    pad: bool = False,
 ) -> TensorDictReplayBuffer:
     """A replay buffer of transitions (``slice_len=None``) or of sequence slices.
 
@@ -51,6 +64,8 @@ def make_replay_buffer(
         alpha: Priority exponent.
         beta: Importance-weight exponent.
         device: Storage device.
+        pad: With ``slice_len``: every slice is ``slice_len`` steps, a short one padded by repeating its last step,
+            and ``("collector", "mask")`` marks the real steps, so a sample reshapes to ``[n, slice_len]``.
 
     Returns:
         The buffer.
@@ -77,7 +92,7 @@ def make_replay_buffer(
         else:
             sampler = RandomSampler()
         return TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=batch_size)
-    kw = dict(slice_len=slice_len, traj_key=TRAJ_KEY, strict_length=False)
+    kw = dict(slice_len=slice_len, traj_key=TRAJ_KEY, strict_length=False, pad_output=pad)
     if prioritized:
         from torchrl.data import PrioritizedSliceSampler
 
@@ -124,3 +139,69 @@ class TrajectoryIds:
     def load_state_dict(self, state: dict[str, int]) -> None:
         """Restores the counters from :meth:`state_dict`."""
         self.offset, self.max_id = int(state["offset"]), int(state["max_id"])
+
+
+def episode_bounds(ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Starts and lengths of the runs of equal ids in a flat ``[N]`` id tensor (episodes stored contiguously)."""
+    change = torch.ones_like(ids, dtype=torch.bool)
+    change[1:] = ids[1:] != ids[:-1]
+    starts = torch.nonzero(change).flatten()
+    lengths = torch.diff(starts, append=torch.tensor([ids.numel()], device=ids.device))
+    return starts, lengths
+
+
+@torch.no_grad()
+def recompute_states(data: TensorDictBase, *modules, traj_key=TRAJ_KEY) -> TensorDictBase:
+    """Rewrites the recurrent states stored in ``data`` as ``modules`` would have carried them, step by step.
+
+    Demonstrations come without the learner's recurrent states (the expert has none); slices that start inside an
+    episode need the state at their first step. This steps ``modules`` (recurrent modules reading ``is_init`` and
+    their state, writing ``("next", state)``, in sequential mode) along every episode of the flat, episode-contiguous
+    ``data`` ``[N]`` at once and writes each step's input state and ``("next", ...)`` output state in place.
+
+    Args:
+        data: Flat transitions, episodes contiguous, with ``traj_key``, ``is_init`` and the state entries.
+        *modules: The recurrent modules (e.g. the actor and the critic's trunk), run in this order.
+        traj_key: The trajectory-id entry.
+
+    Returns:
+        ``data``.
+    """
+    from torchrl.modules import LSTMModule
+
+    state_keys = []
+    for module in modules:
+        for sub in module.modules():
+            if isinstance(sub, LSTMModule):
+                state_keys += list(sub.in_keys[1:3])
+    starts, lengths = episode_bounds(data.get(traj_key))
+    carried = {k: torch.zeros((starts.numel(), *data.get(k).shape[1:]), dtype=data.get(k).dtype) for k in state_keys}
+    for t in range(int(lengths.max()) if lengths.numel() else 0):
+        rows = torch.nonzero(lengths > t).flatten()
+        idx = starts[rows] + t
+        td = data[idx].clone()
+        td.set("is_init", torch.full_like(td.get("is_init"), t == 0))
+        for k in state_keys:
+            td.set(k, carried[k][rows])
+        for module in modules:
+            module(td)
+        for k in state_keys:
+            nk = ("next", *k) if isinstance(k, tuple) else ("next", k)
+            data.get(k)[idx] = carried[k][rows]
+            carried[k][rows] = td.get(nk)
+            data.get(nk)[idx] = td.get(nk)
+    return data
+
+
+def pad_episodes(data: TensorDictBase, traj_key=TRAJ_KEY) -> TensorDictBase:
+    """The episodes of flat, episode-contiguous ``data`` ``[N]`` as one padded ``[E, T_max]`` TensorDict.
+
+    Padding repeats each episode's last step; :data:`MASK_KEY` marks the real steps. Index the first dimension to
+    draw whole episodes (e.g. for behaviour cloning from each episode's start).
+    """
+    starts, lengths = episode_bounds(data.get(traj_key))
+    steps = torch.arange(int(lengths.max()))
+    offset = torch.minimum(steps.unsqueeze(0), (lengths - 1).unsqueeze(1))
+    out = data[starts.unsqueeze(1) + offset]
+    out.set(MASK_KEY, steps.unsqueeze(0) < lengths.unsqueeze(1))
+    return out

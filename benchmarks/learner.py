@@ -1,0 +1,198 @@
+"""The cost of learning: one update per recipe, collection at the recipe's env set-up, and whole-training frames/s.
+
+    python benchmarks/learner.py                                   # every DDPG recipe, the reference update too
+    python benchmarks/learner.py --recipes lstm_ddpg_supervised --repeats 50
+    python benchmarks/learner.py --train-frames 20000              # + a short training run per recipe (frames/s)
+
+For each recipe it builds the recipe's env, networks, exploration and learner with the same blocks the recipe script
+uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with the exploring policy, and prints:
+
+* **update**: the median wall time of one learner update (sampling excluded, then sampling alone) on the recipe's
+  batch (``optim.batch_size`` slices of ``replay.slice_len`` steps, or transitions);
+* **reference**: for the LSTM recipes, the same batch through the learner this project used before issue 10:
+  ``torchrl.objectives.DDPGLoss`` with the paper's critic (an LSTM over observation and action, 3 layers, zero
+  initial state), one flat sequence split at the slice starts;
+* **collect**: frames/s of the recipe's collector (env + transforms + actor + exploration);
+* **train** (with ``--train-frames``): frames/s of the training loop of ``plume-rl train`` (collection, storage and
+  ``optim.updates_per_batch`` updates per batch), read from the run's summary; no pretraining.
+
+Quote medians; the machine has 2 cores and is shared (say when another job ran beside it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.modules import set_recurrent_mode
+
+from plume_rl.models import input_dim, lstm_critic
+from plume_rl.training.blocks import ddpg_networks, exploration_module, training_env
+from plume_rl.training.config import load_recipe
+from plume_rl.training.losses import ddpg_loss
+from plume_rl.training.replay import TrajectoryIds, make_replay_buffer
+from plume_rl.training.td3 import TD3Learner
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "recipes"))
+from train_ddpg import _training_keys  # noqa: E402 (the recipe's stored keys)
+
+
+def _median_ms(fn, repeats: int, warmup: int = 3) -> float:
+    times = []
+    for i in range(repeats + warmup):
+        t0 = time.perf_counter()
+        fn()
+        if i >= warmup:
+            times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def _reference_update(cfg, env, batch_flat) -> callable:
+    """The pre-issue-10 update: torchrl's DDPGLoss, the paper's obs+action LSTM critic, a flat split sequence."""
+    m, o = cfg.model, cfg.optim
+    from plume_rl.models import lstm_actor
+
+    obs_dim = input_dim(env, "observation")
+    actor = lstm_actor(obs_dim, hidden_size=m.lstm_hidden, num_layers=m.actor_layers, head=m.hidden, frame=m.frame)
+    critic = lstm_critic(obs_dim, hidden_size=m.lstm_hidden, num_layers=3, head=m.hidden, frame=m.frame)
+    td = batch_flat.copy()
+    for k in list(td.keys(True, True)):  # the reference critic keeps its state under critic_rec too
+        if isinstance(k, tuple) and "critic_rec" in k:
+            td.set(k, torch.zeros(*td.batch_size, 3, m.lstm_hidden))
+    with torch.no_grad():
+        critic(actor(td[:1].clone()))
+    loss, target = ddpg_loss(actor, critic, gamma=o.gamma, tau=o.tau)
+    opt_a = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=o.lr_actor)
+    opt_c = torch.optim.Adam(loss.value_network_params.values(True, True), lr=o.lr_critic)
+
+    def update():
+        b = td.unsqueeze(0)
+        b.set(("next", "is_init"), b.get("is_init"))
+        with set_recurrent_mode(True):
+            out = loss(b)
+        opt_a.zero_grad()
+        out["loss_actor"].backward(retain_graph=True)
+        opt_a.step()
+        opt_c.zero_grad()
+        out["loss_value"].backward()
+        opt_c.step()
+        target.step()
+
+    return update
+
+
+def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> dict:
+    cfg = load_recipe(recipe)
+    m, o, x = cfg.model, cfg.optim, cfg.exploration
+    env = training_env(
+        cfg.scenario,
+        cfg.env.num_envs,
+        seed=0,
+        history=cfg.env.history,
+        window=cfg.env.window,
+        overrides=cfg.env.training_overrides(),
+    )
+    actor, critic, _, _ = ddpg_networks(
+        env,
+        recurrent=cfg.recurrent,
+        hidden=m.hidden,
+        lstm_hidden=m.lstm_hidden,
+        actor_layers=m.actor_layers,
+        critic_layers=m.critic_layers,
+        critic_hidden=m.critic_hidden,
+        num_q=m.num_q,
+        layer_norm=m.layer_norm,
+        frame=m.frame,
+    )
+    explore = exploration_module(
+        x.kind, env.action_spec_unbatched, sigma_init=x.sigma_init, sigma_end=x.sigma_end, annealing_frames=1000
+    )
+    policy = TensorDictSequential(actor, *([critic.trunk] if critic.trunk is not None else []), explore)
+    learner = TD3Learner(
+        actor,
+        critic,
+        gamma=o.gamma,
+        tau=o.tau,
+        lr_actor=o.lr_actor,
+        lr_critic=o.lr_critic,
+        policy_noise=o.policy_noise,
+        noise_clip=o.noise_clip,
+        actor_every=o.actor_every,
+        recurrent=cfg.recurrent,
+    )
+    slice_len = cfg.replay.slice_len if cfg.recurrent else 1
+    rb = make_replay_buffer(collect_frames + 1, None, slice_len=slice_len if cfg.recurrent else None, pad=True)
+    keys, ids = _training_keys(env), TrajectoryIds()
+    collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=collect_frames)
+    t0, n = time.perf_counter(), 0
+    for data in collector:
+        rb.extend(ids.assign(data.reshape(-1)).select(*keys))
+        n += data.numel()
+    collect_fps = n / (time.perf_counter() - t0)
+    collector.shutdown()
+
+    n_sample = o.batch_size * slice_len
+
+    def sample():
+        batch = rb.sample(n_sample)
+        return batch.reshape(-1, slice_len) if cfg.recurrent else batch
+
+    batches = [sample() for _ in range(repeats + 3)]
+    it = iter(batches)
+    out = {
+        "recipe": recipe,
+        "batch": f"{o.batch_size} x {slice_len}" if cfg.recurrent else f"{o.batch_size}",
+        "update_ms": _median_ms(lambda: learner.update(next(it)), repeats),
+        "sample_ms": _median_ms(sample, repeats),
+        "collect_fps": collect_fps,
+    }
+    if cfg.recurrent:
+        out["reference_ms"] = _median_ms(_reference_update(cfg, env, rb.sample(n_sample)), repeats)
+    if train_frames:
+        from plume_rl.training.runner import train
+
+        over = [
+            f"collector.total_frames={train_frames}",
+            "pretrain.episodes=0",
+            "pretrain.demos=null",
+            "eval.every_frames=0",
+            "eval.keep_best=false",
+            "eval.episodes=100",
+            "optim.actor_delay_frames=0",
+        ]
+        with tempfile.TemporaryDirectory() as root:
+            _, summary = train(recipe, over, root=root)
+        out["train_fps"] = summary["training"]["frames_per_s"]
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--recipes", nargs="+", default=["lstm_ddpg_supervised", "lstm_ddpg", "ddpg"])
+    parser.add_argument("--repeats", type=int, default=30, help="updates timed per recipe (median)")
+    parser.add_argument("--collect-frames", type=int, default=16384, help="frames collected to fill the buffer")
+    parser.add_argument("--train-frames", type=int, default=0, help="frames of a short training run (0: none)")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} threads; medians of {args.repeats} updates")
+    for recipe in args.recipes:
+        r = bench(recipe, args.repeats, args.collect_frames, args.train_frames)
+        line = f"{r['recipe']:<22} batch {r['batch']:<8} update {r['update_ms']:6.1f} ms"
+        if "reference_ms" in r:
+            line += f" (reference {r['reference_ms']:6.1f} ms, {r['reference_ms'] / r['update_ms']:.1f}x)"
+        line += f"  sample {r['sample_ms']:5.1f} ms  collect {r['collect_fps']:7.0f} frames/s"
+        if "train_fps" in r:
+            line += f"  train {r['train_fps']:6.0f} frames/s"
+        print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()

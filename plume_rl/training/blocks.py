@@ -1,0 +1,261 @@
+"""The building blocks every recipe script calls: seeds, the training env, exploration, expert data, the final save.
+
+Each block takes plain values (never the recipe's config object), so a script outside ``recipes/`` can call them
+too. The recipe scripts (``recipes/train_ddpg.py``, ``recipes/train_ppo.py``) are flat sequences of these calls.
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import EnvBase
+
+from plume_rl.demos import collect_demonstrations, read_demonstrations
+from plume_rl.envs import make_env
+from plume_rl.evaluation import check_training_seed, evaluate, write_report
+from plume_rl.exploration import PlumeEpsilonGreedy, gaussian_exploration, ou_exploration
+from plume_rl.models import QCritic, input_dim, lstm_actor, make_primers, mlp_actor, q_critic
+from plume_rl.policies.checkpoint import save_policy
+from plume_rl.policies.registry import resolve_policy
+from plume_rl.training.dagger import EXPERT_ACTION_KEY
+from plume_rl.transforms import standard_transforms
+
+__all__ = [
+    "ddpg_networks",
+    "exploration_module",
+    "expert_data",
+    "save_and_evaluate",
+    "seed_everything",
+    "training_env",
+]
+
+
+def seed_everything(seed: int) -> int:
+    """Checks a training seed (below the evaluation seeds) and seeds ``random``, numpy and torch with it."""
+    seed = check_training_seed(seed)
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+    return seed
+
+
+def training_env(
+    scenario: str,
+    num_envs: int,
+    *,
+    seed: int,
+    device: str = "cpu",
+    history: int = 0,
+    window: int = 5,
+    overrides: Mapping[str, Any] | None = None,
+) -> EnvBase:
+    """The batched training env with the standard observation stack (``history`` (o, a) pairs for MLPs)."""
+    base = make_env(scenario, num_envs, seed=seed, device=device, **dict(overrides or {}))
+    return standard_transforms(base, history=history, window=window)
+
+
+def ddpg_networks(
+    env: EnvBase,
+    *,
+    recurrent: bool,
+    hidden: tuple[int, ...] | list[int],
+    lstm_hidden: int = 64,
+    actor_layers: int = 2,
+    critic_layers: int = 1,
+    critic_hidden: tuple[int, ...] | list[int] = (),
+    num_q: int = 2,
+    layer_norm: bool = False,
+    frame: str = "absolute",
+    device: str = "cpu",
+) -> tuple[torch.nn.Module, QCritic, str, dict[str, Any]]:
+    """The deterministic actor and the Q critic of the DDPG / TD3 recipes, with their primers appended to ``env``.
+
+    The MLP networks read ``observation`` (plus ``history`` when the env has it); the LSTM actor (the paper's two
+    layers and a head) and the critic's LSTM trunk read ``observation``.
+
+    Returns:
+        ``(actor, critic, builder, actor_kwargs)``: the policy-file builder (``module:function``) and its arguments.
+    """
+    in_key = ["observation", "history"] if "history" in env.observation_spec.keys() else "observation"
+    obs_dim = input_dim(env, in_key)
+    if recurrent:
+        kwargs = dict(obs_dim=obs_dim, hidden_size=lstm_hidden, num_layers=actor_layers, head=list(hidden), frame=frame)
+        actor, builder = lstm_actor(**kwargs), "plume_rl.models:lstm_actor"
+    else:
+        kwargs = dict(obs_dim=obs_dim, in_key=in_key, hidden=list(hidden), frame=frame)
+        actor, builder = mlp_actor(**kwargs), "plume_rl.models:mlp_actor"
+    critic = q_critic(
+        obs_dim,
+        in_key=in_key,
+        recurrent=recurrent,
+        hidden_size=lstm_hidden,
+        num_layers=critic_layers,
+        head=list(critic_hidden or hidden),
+        num_q=num_q,
+        layer_norm=layer_norm,
+        frame=frame,
+    )
+    for primer in make_primers(actor, critic):  # the recurrent states travel with the data
+        env.append_transform(primer)
+    actor, critic = actor.to(device), critic.to(device)
+    with torch.no_grad():  # materialise shapes once
+        critic(actor(env.reset()))
+    return actor, critic, builder, kwargs
+
+
+def exploration_module(
+    kind: str,
+    action_spec,
+    *,
+    sigma_init: float,
+    sigma_end: float,
+    annealing_frames: int,
+    calm_after: float = 5.0,
+):
+    """The exploration noise of a deterministic actor: ``plume_epsilon`` (the paper's), ``gaussian`` or ``ou``.
+
+    Every kind anneals over ``annealing_frames`` frames through its ``step(frames)``.
+    """
+    if kind == "plume_epsilon":
+        return PlumeEpsilonGreedy(
+            action_spec,
+            sigma_init=sigma_init,
+            sigma_end=sigma_end,
+            annealing_num_steps=annealing_frames,
+            calm_after=calm_after,
+        )
+    if kind == "gaussian":
+        return gaussian_exploration(action_spec, sigma_init, sigma_end, annealing_frames)
+    if kind == "ou":
+        # the OU process has diffusion sigma_init; its scale eps anneals from 1 to sigma_end / sigma_init
+        eps_end = sigma_end / sigma_init if sigma_init > 0 else 0.0
+        return ou_exploration(action_spec, 1.0, min(eps_end, 1.0), annealing_frames, sigma=sigma_init)
+    raise ValueError(f"exploration kind must be 'plume_epsilon', 'gaussian' or 'ou', got {kind!r}")
+
+
+def expert_data(
+    env: EnvBase,
+    keys: list,
+    *,
+    demos: Path | None,
+    collect_to: Path,
+    expert: str,
+    scenario: str,
+    episodes: int,
+    seed: int,
+    num_envs: int,
+    only_successful: bool,
+    history: int,
+    window: int,
+    overrides: Mapping[str, Any] | None = None,
+) -> TensorDictBase:
+    """The expert's demonstrations as an in-memory TensorDict ``[N]`` of ``keys``, episodes contiguous.
+
+    Reads ``demos`` if given, else collects ``episodes`` episodes of ``expert`` into ``collect_to`` (reused if
+    already there, e.g. on resume). Entries the expert does not have: the expert's labels
+    (:data:`~plume_rl.training.dagger.EXPERT_ACTION_KEY`) are its own actions, the learner's recurrent states zeros.
+
+    Raises:
+        ValueError: If the demonstrations were recorded with another observation stack (``history``, ``window``).
+    """
+    if demos is None:
+        demos = collect_to
+        if not demos.exists():
+            collect_demonstrations(
+                resolve_policy(expert, seed=seed).build,
+                scenario,
+                demos,
+                episodes=episodes,
+                seed=seed + 1,
+                num_envs=num_envs,
+                only_successful=only_successful,
+                history=history,
+                window=window,
+                overrides=dict(overrides or {}),
+                expert_name=expert,
+            )
+    data, meta = read_demonstrations(demos)
+    tf = meta["transforms"]
+    if tf["history"] != history or tf["window"] != window:
+        raise ValueError(
+            f"pretrain.demos {demos}: recorded with history={tf['history']}, window={tf['window']}; the "
+            f"recipe uses history={history}, window={window}"
+        )
+    data = data.to_tensordict()
+    out = TensorDict({}, batch_size=data.batch_size)
+    for k in keys:
+        if k in data.keys(True, True):
+            out.set(k, data.get(k))
+        elif k == EXPERT_ACTION_KEY:
+            out.set(k, data.get("action").clone())
+        else:  # the learner's recurrent states: the expert has none
+            spec = env.observation_spec[k[1:] if isinstance(k, tuple) and k[0] == "next" else k]
+            out.set(k, torch.zeros(data.batch_size + spec.shape[1:], dtype=spec.dtype))
+    return out
+
+
+def save_and_evaluate(
+    run_dir: Path,
+    finals: Mapping[str, torch.nn.Module],
+    *,
+    builder: str,
+    builder_kwargs: Mapping[str, Any],
+    history: int,
+    window: int,
+    metadata: Mapping[str, Mapping[str, Any]],
+    scenario: str,
+    episodes: int,
+    seed: int,
+    num_envs: int,
+    device: str = "cpu",
+    overrides: Mapping[str, Any] | None = None,
+):
+    """Saves each final actor as a policy file (never over an existing one), then scores ``policy.pt``.
+
+    Args:
+        run_dir: The run folder.
+        finals: File name (``policy.pt`` first) → actor.
+        builder: The actor's factory, ``module:function`` (see :func:`plume_rl.policies.checkpoint.save_policy`).
+        builder_kwargs: Its arguments.
+        history: The observation stack the actor reads.
+        window: The course window of that stack.
+        metadata: File name → metadata recorded in that policy file.
+        scenario: The evaluation scenario.
+        episodes: Evaluation episodes (the protocol's test episodes of ``seed``).
+        seed: Evaluation seed.
+        num_envs: Vehicles per evaluation wave.
+        device: Torch device of the evaluation.
+        overrides: Scenario overrides (the training env's, without training-only rewards).
+
+    Returns:
+        The :class:`~plume_rl.evaluation.EvaluationReport` of ``policy.pt``, also written to ``run_dir/eval``.
+    """
+    kwargs = {k: list(v) if isinstance(v, tuple) else v for k, v in builder_kwargs.items()}
+    for file_name, actor in finals.items():
+        if not (run_dir / file_name).exists():
+            save_policy(
+                run_dir / file_name,
+                actor,
+                builder=builder,
+                builder_kwargs=kwargs,
+                transforms={"history": history, "window": window},
+                metadata=dict(metadata.get(file_name, {})),
+            )
+    report = evaluate(
+        str(run_dir / "policy.pt"),
+        scenario,
+        episodes=episodes,
+        seed=seed,
+        num_envs=num_envs,
+        device=device,
+        overrides=dict(overrides or {}),
+    )
+    if not (run_dir / "eval").exists():
+        write_report(report, run_dir / "eval")
+    return report

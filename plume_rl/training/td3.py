@@ -1,0 +1,203 @@
+"""TD3 (Fujimoto et al. 2018) with an optional behaviour-cloning term (TD3+BC), on transitions or sequence slices.
+
+One learner serves the MLP DDPG recipe (batches of transitions ``[N]``) and the LSTM recipe (batches of slices
+``[B, T]`` from :func:`plume_rl.training.replay.make_replay_buffer` with ``slice_len``; padded steps are masked out
+by ``("collector", "mask")``). With ``num_q=1``, ``policy_noise=0`` and ``actor_every=1`` it is DDPG.
+
+**Why not ``torchrl.objectives.TD3Loss``.** For a recurrent critic TorchRL's DDPG/TD3 losses unroll the critic once
+per Q they need (data action, actor action, target action) and start it from a zero state. Here the critic is a
+:class:`~plume_rl.models.QCritic`: an LSTM trunk over the observation, whose state is stored with the data like
+the actor's (R2D2's stored state, Kapturowski et al. 2019), and Q heads on the trunk's embedding and the action. One
+update then unrolls each of the four networks once over ``T`` steps:
+
+* actor over ``o_0..o_{T-1}`` from the stored state at the slice start (with grad);
+* target actor over ``o_1..o_T`` (the ``next`` entries) from the stored ``next`` state of the first step;
+* critic trunk over ``o_0..o_{T-1}`` (with grad), target trunk over ``o_1..o_T``;
+
+and evaluates the heads at the data action (value loss), the actor's action (actor loss, on the detached
+embedding) and the smoothed target action (the clipped double-Q target).
+
+The TD target is ``y = r + γ (1 − terminated) min_j Q'_j(z'_{t+1}, π'(o_{t+1}) + ε)``, with ``ε`` Gaussian noise of
+``policy_noise`` rad clipped to ``±noise_clip`` (target-policy smoothing). The actor loss is ``−mean Q_1`` or, with
+``bc_weight > 0``, ``−Q_1 / mean|Q_1| + bc_weight · BC`` (TD3+BC, Fujimoto & Gu 2021), the BC term being the
+circular distance ``1 − cos(π(o) − a)`` to the expert's heading: on every real row that carries an expert label
+(:data:`~plume_rl.training.dagger.EXPERT_ACTION_KEY`, DAgger), else on the batch's expert rows (negative trajectory
+ids) against their stored action.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.modules import set_recurrent_mode
+
+from plume_rl.models import ACTION_KEY, QCritic
+from plume_rl.training.dagger import EXPERT_ACTION_KEY
+from plume_rl.training.losses import circular_distance
+from plume_rl.training.replay import MASK_KEY, TRAJ_KEY
+
+__all__ = ["TD3Learner"]
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+class TD3Learner(nn.Module):
+    """Actor, critic, their targets and optimisers, and one TD3(+BC) update.
+
+    Args:
+        actor: Deterministic actor writing ``action`` (rad), e.g. :func:`plume_rl.models.lstm_actor`.
+        critic: :func:`plume_rl.models.q_critic`.
+        gamma: Discount.
+        tau: Soft target-update rate.
+        lr_actor: Adam learning rate of the actor.
+        lr_critic: Adam learning rate of the critic.
+        max_grad_norm: Gradient-norm clip of both networks.
+        policy_noise: Standard deviation (rad) of the target-policy smoothing noise (0: none).
+        noise_clip: Clip of that noise (rad).
+        actor_every: Critic updates per actor update (TD3's delayed policy updates).
+        recurrent: Batches are ``[B, T]`` slices (LSTM networks) rather than ``[N]`` transitions.
+    """
+
+    def __init__(
+        self,
+        actor: TensorDictModuleBase,
+        critic: QCritic,
+        *,
+        gamma: float,
+        tau: float,
+        lr_actor: float,
+        lr_critic: float,
+        max_grad_norm: float = 10.0,
+        policy_noise: float = 0.2,
+        noise_clip: float = 0.5,
+        actor_every: int = 2,
+        recurrent: bool = False,
+    ) -> None:
+        super().__init__()
+        if not 0 < gamma <= 1 or not 0 < tau <= 1:
+            raise ValueError(f"need 0 < gamma <= 1 and 0 < tau <= 1, got gamma={gamma}, tau={tau}")
+        if policy_noise < 0 or noise_clip < 0 or actor_every < 1:
+            raise ValueError("policy_noise and noise_clip must be >= 0 and actor_every >= 1")
+        self.actor, self.critic = actor, critic
+        self.target_actor = copy.deepcopy(actor).requires_grad_(False)
+        self.target_critic = copy.deepcopy(critic).requires_grad_(False)
+        self.gamma, self.tau, self.max_grad_norm = float(gamma), float(tau), float(max_grad_norm)
+        self.policy_noise, self.noise_clip, self.actor_every = float(policy_noise), float(noise_clip), int(actor_every)
+        self.recurrent = bool(recurrent)
+        self.opt_actor = torch.optim.Adam(actor.parameters(), lr=lr_actor)
+        self.opt_critic = torch.optim.Adam(critic.parameters(), lr=lr_critic)
+        self.register_buffer("updates", torch.zeros((), dtype=torch.long))
+
+    # ----------------------------------------------------------------------------------------------- state
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        """The optimisers by name (for checkpoints and learning-rate changes)."""
+        return {"opt_actor": self.opt_actor, "opt_critic": self.opt_critic}
+
+    @torch.no_grad()
+    def sync_targets(self) -> None:
+        """Copies the networks into their targets (after pretraining)."""
+        self.target_actor.load_state_dict(self.actor.state_dict())
+        self.target_critic.load_state_dict(self.critic.state_dict())
+
+    @torch.no_grad()
+    def soft_update(self) -> None:
+        """``θ' ← (1 − τ) θ' + τ θ`` for both target networks."""
+        for net, target in ((self.actor, self.target_actor), (self.critic, self.target_critic)):
+            for p, tp in zip(net.parameters(), target.parameters(), strict=True):
+                tp.lerp_(p, self.tau)
+
+    # ----------------------------------------------------------------------------------------------- pieces
+    def _next(self, batch: TensorDictBase) -> TensorDictBase:
+        """The ``next`` observations as a sequence of their own: no resets inside, states from the first step."""
+        nxt = batch.get("next").copy()
+        if self.recurrent:
+            nxt.set("is_init", torch.zeros_like(batch.get("is_init")))
+        return nxt
+
+    @torch.no_grad()
+    def td_target(self, batch: TensorDictBase) -> torch.Tensor:
+        """``r + γ (1 − terminated) min_j Q'_j(z', π'(o') + ε)``, shape like the reward."""
+        nxt = self._next(batch)
+        with set_recurrent_mode(self.recurrent):
+            self.target_actor(nxt)
+            self.target_critic.embed(nxt)
+        if self.policy_noise > 0:
+            a = nxt.get(ACTION_KEY)
+            eps = (torch.randn_like(a) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
+            nxt.set(ACTION_KEY, torch.remainder(a + eps + math.pi, 2 * math.pi) - math.pi)
+        q_next = torch.stack(self.target_critic.q(nxt)).min(0).values
+        reward = batch.get(("next", "reward"))
+        terminated = batch.get(("next", "terminated")).to(reward.dtype)
+        return reward + self.gamma * (1.0 - terminated) * q_next
+
+    def critic_loss(self, batch: TensorDictBase, mask: torch.Tensor) -> tuple[torch.Tensor, TensorDictBase]:
+        """The TD loss of every head at the data action; also returns the batch with the critic's embedding."""
+        y = self.td_target(batch)
+        cur = batch.copy()
+        with set_recurrent_mode(self.recurrent):
+            self.critic.embed(cur)
+        losses = [_masked_mean(nn.functional.smooth_l1_loss(q, y, reduction="none"), mask) for q in self.critic.q(cur)]
+        return torch.stack(losses).sum(), cur
+
+    def actor_loss(
+        self, cur: TensorDictBase, mask: torch.Tensor, bc_weight: float
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """``−Q_1(z, π(o))`` (or TD3+BC), with the critic's embedding detached."""
+        td = cur.copy()
+        for key in self.critic.embed_keys:
+            td.set(key, td.get(key).detach())
+        data_action = td.get(ACTION_KEY)
+        with set_recurrent_mode(self.recurrent):
+            self.actor(td)
+        q = self.critic.heads[0](td).get(("q", "0"))
+        q_term = -_masked_mean(q, mask)
+        info = {"q": float(-q_term.detach())}
+        if bc_weight <= 0:
+            return q_term, info
+        labels = td.get(EXPERT_ACTION_KEY, None)
+        if labels is None:  # only the demonstrations' rows, against their own actions
+            rows = (td.get(TRAJ_KEY) < 0).unsqueeze(-1).to(mask.dtype) * mask
+            bc = _masked_mean(circular_distance(td.get(ACTION_KEY), data_action), rows)
+        else:
+            bc = _masked_mean(circular_distance(td.get(ACTION_KEY), labels), mask)
+        info["loss_bc"] = float(bc.detach())
+        return q_term / q.detach().abs().mean().clamp_min(1e-3) + bc_weight * bc, info
+
+    # ----------------------------------------------------------------------------------------------- update
+    def update(self, batch: TensorDictBase, *, update_actor: bool = True, bc_weight: float = 0.0) -> dict[str, float]:
+        """One critic step, and an actor step every ``actor_every`` updates (if ``update_actor``); soft updates.
+
+        Args:
+            batch: ``[B, T]`` slices (recurrent) or ``[N]`` transitions, with ``MASK_KEY`` where padded.
+            update_actor: Whether the actor may learn (False while only the critic warms up).
+            bc_weight: Weight of the BC term on expert rows (TD3+BC); 0 for plain TD3.
+
+        Returns:
+            ``loss_value``, and ``loss_actor``, ``q`` (and ``loss_bc``) on actor steps.
+        """
+        mask = batch.get(MASK_KEY, None)
+        reward = batch.get(("next", "reward"))
+        mask = torch.ones_like(reward) if mask is None else mask.reshape(reward.shape).to(reward.dtype)
+        loss_value, cur = self.critic_loss(batch, mask)
+        self.opt_critic.zero_grad(set_to_none=True)
+        loss_value.backward()
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+        self.opt_critic.step()
+        result = {"loss_value": float(loss_value.detach())}
+        self.updates += 1
+        if update_actor and int(self.updates) % self.actor_every == 0:
+            loss_actor, info = self.actor_loss(cur, mask, bc_weight)
+            self.opt_actor.zero_grad(set_to_none=True)
+            loss_actor.backward()
+            nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+            self.opt_actor.step()
+            result.update(loss_actor=float(loss_actor.detach()), **info)
+        self.soft_update()
+        return result
