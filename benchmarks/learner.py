@@ -23,10 +23,8 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import time
-from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictSequential
@@ -34,14 +32,11 @@ from torchrl.collectors import Collector
 from torchrl.modules import set_recurrent_mode
 
 from plume_rl.models import input_dim, lstm_critic
-from plume_rl.training.blocks import ddpg_networks, exploration_module, training_env
+from plume_rl.training.blocks import ddpg_networks, exploration_module, stored_keys, training_env
 from plume_rl.training.config import load_recipe
 from plume_rl.training.losses import ddpg_loss
 from plume_rl.training.replay import TrajectoryIds, make_replay_buffer
 from plume_rl.training.td3 import TD3Learner
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "recipes"))
-from train_ddpg import _training_keys  # noqa: E402 (the recipe's stored keys)
 
 
 def _median_ms(fn, repeats: int, warmup: int = 3) -> float:
@@ -129,7 +124,7 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> 
     )
     slice_len = cfg.replay.slice_len if cfg.recurrent else 1
     rb = make_replay_buffer(collect_frames + 1, None, slice_len=slice_len if cfg.recurrent else None, pad=True)
-    keys, ids = _training_keys(env), TrajectoryIds()
+    keys, ids = stored_keys(env), TrajectoryIds()
     collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=collect_frames)
     t0, n = time.perf_counter(), 0
     for data in collector:

@@ -21,8 +21,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 
-from plume_rl.evaluation import evaluate
-from plume_rl.policies.registry import PolicySpec, resolve_policy
+from plume_rl.policies.registry import resolve_policy
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
 from plume_rl.training.blocks import (
     ddpg_networks,
@@ -30,15 +29,16 @@ from plume_rl.training.blocks import (
     exploration_module,
     save_and_evaluate,
     seed_everything,
+    set_aside_finals,
+    stored_keys,
     training_env,
+    validation_success,
 )
+from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
-from plume_rl.training.losses import masked_bc_loss
 from plume_rl.training.replay import (
-    TRAJ_KEY,
     TrajectoryIds,
     make_replay_buffer,
-    pad_episodes,
     recompute_states,
 )
 from plume_rl.training.td3 import TD3Learner
@@ -125,8 +125,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         prioritized=cfg.replay.prioritized,
         pad=cfg.recurrent,
     )
-    keys = _training_keys(env) + ([EXPERT_ACTION_KEY] if labeller else [])
-    expert = expert_rb = expert_episodes = None
+    keys = stored_keys(env) + ([EXPERT_ACTION_KEY] if labeller else [])
+    expert = expert_rb = None
     if p.enabled:
         expert = expert_data(
             env,
@@ -143,7 +143,6 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             window=cfg.env.window,
             overrides=cfg.env.training_overrides(),
         )
-        expert_episodes = pad_episodes(expert) if cfg.recurrent else None
 
     def refresh_expert() -> None:
         """(Re)fills the expert buffer; the LSTM states along each demonstration are the current networks'."""
@@ -154,10 +153,12 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         expert_rb.extend(expert)
 
     def expert_weight(frames_done: int) -> float:
-        """1 at the start of training, annealing linearly to 0 over ``pretrain.expert_frames``."""
-        if expert is None or p.expert_frames <= 0:
+        """1 at the start of training, annealing linearly to ``pretrain.expert_floor`` over ``expert_frames``."""
+        if expert is None:
             return 0.0
-        return max(0.0, 1.0 - frames_done / p.expert_frames)
+        if p.expert_frames <= 0:
+            return p.expert_floor
+        return max(p.expert_floor, 1.0 - frames_done / p.expert_frames)
 
     def sample(frames_done: int, expert_only: bool = False) -> TensorDict:
         """A batch ``[n, slice_len]`` (LSTM) or ``[n]``: online data, with a share of expert data that anneals."""
@@ -171,21 +172,10 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         batch = torch.cat(parts, 0)
         return batch.reshape(-1, slice_len) if cfg.recurrent else batch
 
-    def bc_step(opt: torch.optim.Optimizer, labelled: bool) -> float:
-        """One BC step: expert episodes from their start (LSTM) or transitions, plus labelled own rollouts."""
-        if cfg.recurrent:
-            demo = expert_episodes[torch.randint(expert_episodes.shape[0], (n_batch,))]
-        else:
-            demo = expert_rb.sample(n_batch)
-        loss_bc = masked_bc_loss(actor, demo, recurrent=cfg.recurrent)
-        if labelled:
-            own = rb.sample(n_batch * slice_len)
-            own = own.reshape(-1, slice_len) if cfg.recurrent else own
-            loss_bc = loss_bc + masked_bc_loss(actor, own, recurrent=cfg.recurrent, target_key=EXPERT_ACTION_KEY)
-        opt.zero_grad()
-        loss_bc.backward()
-        opt.step()
-        return float(loss_bc.detach())
+    def labelled_batch() -> TensorDict:
+        """Slices (LSTM) or transitions of the clone's own rollouts, with the expert's labels (DAgger)."""
+        own = rb.sample(n_batch * slice_len)
+        return own.reshape(-1, slice_len) if cfg.recurrent else own
 
     # ---- Run state: checkpoints, metrics, counters; restored on resume
     ckpt = Checkpointer(run_dir)
@@ -205,6 +195,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         ids.load_state_dict(state["trajectory_ids"])
         ids.resume()  # the new collector counts trajectories from 0 again
         logger.truncate_after(counters["frames"], episode=counters["episodes"])
+        set_aside_finals(run_dir, int(counters["frames"]))  # an earlier finish: kept, never overwritten
     elapsed_before = counters["wall_s"]
 
     def checkpoint() -> None:
@@ -213,18 +204,18 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         ckpt.save(state, counters["frames"], replay_buffers=buffers)
 
     def interim_evaluation() -> float:
-        """The current actor, deterministic, on ``eval.interim_episodes`` validation episodes; keeps the best."""
-        spec = PolicySpec("interim", {"history": cfg.env.history, "window": cfg.env.window}, lambda _env: actor)
-        rep = evaluate(
-            spec,
-            cfg.scenario,
+        """The current actor on ``eval.interim_episodes`` validation episodes; keeps the best (keep_best)."""
+        success = validation_success(
+            actor,
+            history=cfg.env.history,
+            window=cfg.env.window,
+            scenario=cfg.scenario,
             episodes=cfg.eval.interim_episodes,
             seed=cfg.eval.validation_seed,  # validation episodes: the final test episodes stay unseen
             num_envs=cfg.eval.num_envs,
             device=cfg.device,
             overrides=cfg.env.overrides,
         )
-        success = rep.summary["success_rate"]
         if success >= counters["best_success"]:
             counters["best_success"] = success
             best_actor.load_state_dict(actor.state_dict())
@@ -233,9 +224,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     # ---- Supervised pretraining on the expert data (Section VI-D): BC for the actor, TD for the critic
     # (DAgger rounds: the clone drives, the expert labels, the clone learns the labels; its rollouts seed the replay)
     if expert is not None and not counters["pretrained"]:
-        if expert_rb is None:
-            refresh_expert()
-        opt_bc = torch.optim.Adam(actor.parameters(), lr=p.lr)
+        cloning = BehaviourCloning(actor, expert, recurrent=cfg.recurrent, batch_size=n_batch, lr=p.lr)
         step = 0
         for r in range(p.dagger_rounds + 1):
             if r:
@@ -246,7 +235,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
                     counters["pretrain_frames"] += data.numel()
             n_steps = p.bc_steps if r == 0 else p.dagger_bc_steps
             for i in range(n_steps):
-                loss_bc = bc_step(opt_bc, labelled=r > 0)
+                loss_bc = cloning.step(labelled_batch() if r else None)
                 if i % 100 == 0 or i == n_steps - 1:
                     logger.log({"pretrain/loss_bc": loss_bc}, step=step)
                 step += 1
@@ -384,15 +373,3 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             "best_validation_success": counters["best_success"] if counters["best_success"] >= 0 else None,
         },
     }
-
-
-def _training_keys(env) -> list:
-    """The entries stored for training: observations, action, flags, ids, recurrent state, and their next values."""
-    obs = [
-        k
-        for k in env.observation_spec.keys(True, True)
-        if k != "outcome" and not (isinstance(k, tuple) and k[0] == "truth")
-    ]
-    nxt = [("next", k) if isinstance(k, str) else ("next", *k) for k in obs]
-    flags = [("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated")]
-    return [*obs, "action", *nxt, *flags, TRAJ_KEY]

@@ -21,25 +21,29 @@ is moved aside to ``policy-step-<N>.pt`` / ``eval-step-<N>/`` (nothing is overwr
 
 from __future__ import annotations
 
+import copy
 import math
-import os
 import pathlib
-import random
 import time
 
-import numpy as np
 import torch
 from torchrl.collectors import Collector
 from torchrl.modules import set_recurrent_mode
 
-from plume_rl.envs.factory import make_env
-from plume_rl.evaluation import check_training_seed, evaluate, write_report
 from plume_rl.models import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
-from plume_rl.policies.checkpoint import save_policy
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
+from plume_rl.training.blocks import (
+    expert_data,
+    save_and_evaluate,
+    seed_everything,
+    set_aside_finals,
+    stored_keys,
+    training_env,
+    validation_success,
+)
+from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.config import RecipeConfig
 from plume_rl.training.losses import ppo_loss
-from plume_rl.transforms.observation import standard_transforms
 
 
 def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> dict:  # noqa: C901 (one flat script)
@@ -58,15 +62,21 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     if cfg.algorithm not in ("ppo", "lstm_ppo"):
         raise ValueError(f"train_ppo.py trains the ppo / lstm_ppo recipes, not {cfg.algorithm!r}")
 
-    # ---- seeds ---------------------------------------------------------------------------------------------
-    seed = check_training_seed(cfg.seed)
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
+    # ---- seeds: random, numpy and torch; training seeds lie below the evaluation seeds ------------------------
+    seed = seed_everything(cfg.seed)
+    start_time = time.perf_counter()
 
     # ---- env: base env (own generator), standard observation stack, LSTM primers when recurrent ------------
-    base_env = make_env(cfg.scenario, cfg.env.num_envs, seed=seed, device=cfg.device, **cfg.env.training_overrides())
-    env = standard_transforms(base_env, history=cfg.env.history, window=cfg.env.window)
+    env = training_env(
+        cfg.scenario,
+        cfg.env.num_envs,
+        seed=seed,
+        device=cfg.device,
+        history=cfg.env.history,
+        window=cfg.env.window,
+        overrides=cfg.env.training_overrides(),
+    )
+    base_env = env.base_env
     dt = base_env.scenario.dt
 
     # ---- networks --------------------------------------------------------------------------------------------
@@ -128,21 +138,64 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     # ---- checkpoint restore ----------------------------------------------------------------------------------
     checkpointer = Checkpointer(run_dir)
     logger = MetricLogger(run_dir, tensorboard=False)
-    modules = {"actor": actor, "value": value, "optim": optim}
+    best_actor = copy.deepcopy(actor)  # the actor of the best validation evaluation (eval.keep_best)
+    modules = {"actor": actor, "value": value, "optim": optim, "best_actor": best_actor}
     generators = {"env": base_env.rng}
-    frames = episodes = updates = 0
-    elapsed = 0.0
+    counters = {"frames": 0, "episodes": 0, "updates": 0, "elapsed_s": 0.0, "pretrained": 0, "best_success": -1.0}
     if resume:
         state = checkpointer.load_last()
         if state is None:
-            raise FileNotFoundError(f"{run_dir}: resume=True but the run has no checkpoint")
-        counters = Checkpointer.restore(state, modules, generators)
-        frames, episodes, updates = int(counters["frames"]), int(counters["episodes"]), int(counters["updates"])
-        elapsed = float(counters.get("elapsed_s", 0.0))
-        logger.truncate_after(frames, episode=episodes)  # drop rows logged after the checkpoint
-        for old, aside in (("policy.pt", f"policy-step-{frames}.pt"), ("eval", f"eval-step-{frames}")):
-            if (run_dir / old).exists():  # an earlier finish: keep it, never overwrite
-                os.replace(run_dir / old, run_dir / aside)
+            raise FileNotFoundError(f"{run_dir}: --resume, but the run has no checkpoint")
+        counters.update(Checkpointer.restore(state, modules, generators))
+        logger.truncate_after(counters["frames"], episode=counters["episodes"])  # drop rows logged after it
+        set_aside_finals(run_dir, int(counters["frames"]))  # an earlier finish: kept, never overwritten
+    frames, episodes, updates = int(counters["frames"]), int(counters["episodes"]), int(counters["updates"])
+    elapsed = float(counters["elapsed_s"])
+
+    def interim_evaluation() -> float:
+        """The actor on ``eval.interim_episodes`` validation episodes; keeps the best (``eval.keep_best``)."""
+        success = validation_success(
+            actor,
+            history=cfg.env.history,
+            window=cfg.env.window,
+            scenario=cfg.scenario,
+            episodes=cfg.eval.interim_episodes,
+            seed=cfg.eval.validation_seed,
+            num_envs=cfg.eval.num_envs,
+            device=cfg.device,
+            overrides=cfg.env.overrides,
+        )
+        if success >= counters["best_success"]:
+            counters["best_success"] = success
+            best_actor.load_state_dict(actor.state_dict())
+        return success
+
+    # ---- supervised start: the same demonstrations and BC block as the DDPG recipes clone the actor -----------
+    p = cfg.pretrain
+    if p.enabled and not counters["pretrained"]:
+        demos = expert_data(
+            env,
+            stored_keys(env),
+            demos=cfg.demos_path(),
+            collect_to=run_dir / "demos",
+            expert=p.expert,
+            scenario=cfg.scenario,
+            episodes=p.episodes,
+            seed=seed,
+            num_envs=p.num_envs,
+            only_successful=p.only_successful,
+            history=cfg.env.history,
+            window=cfg.env.window,
+            overrides=cfg.env.training_overrides(),
+        )
+        cloning = BehaviourCloning(actor, demos, recurrent=cfg.recurrent, batch_size=cfg.optim.batch_size, lr=p.lr)
+        for i in range(p.bc_steps):
+            loss_bc = cloning.step()
+            if i % 100 == 0 or i == p.bc_steps - 1:
+                logger.log({"pretrain/loss_bc": loss_bc}, step=i)
+        counters["pretrained"] = 1
+        if cfg.eval.every_frames:  # the clone alone: a keep_best candidate too
+            logger.log({"pretrain/success_rate": interim_evaluation()}, step=0)
 
     # ---- collector: the env already carries InitTracker and the primers --------------------------------------
     collector = Collector(
@@ -153,11 +206,14 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         auto_register_policy_transforms=False,
     )
 
-    # ---- training loop ---------------------------------------------------------------------------------------
-    budget_s = cfg.collector.time_budget_min * 60.0
+    # ---- training loop: stop on the frame budget (the time limit is a safety cap) -----------------------------
+    cap_s = cfg.collector.time_budget_min * 60.0
+    stopped_by = "frames"
     pbar = ProgressBar(cfg.collector.total_frames, initial=frames)
     start = time.perf_counter()
+    frames_at_start = frames
     t_batch = start
+    next_eval = cfg.eval.every_frames * (frames // cfg.eval.every_frames + 1) if cfg.eval.every_frames else 0
     for data in collector if frames < cfg.collector.total_frames else ():
         n = data.numel()
         frames += n
@@ -171,7 +227,9 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         with torch.no_grad(), set_recurrent_mode(cfg.recurrent):
             gae(data)
 
-        # PPO epochs: MLP over shuffled flat transitions, LSTM over shuffled env rows (whole [T] sequences)
+        # PPO epochs: MLP over shuffled flat transitions, LSTM over shuffled env rows (whole [T] sequences); while
+        # frames <= optim.actor_delay_frames only the value network learns (the clone's values, before it moves)
+        value_only = frames <= cfg.optim.actor_delay_frames
         sums: dict[str, float] = {}
         count = 0
         for _ in range(cfg.optim.ppo_epochs):
@@ -179,7 +237,11 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             for idx in torch.randperm(rows.shape[0], device=rows.device).split(cfg.optim.batch_size):
                 with set_recurrent_mode(cfg.recurrent):
                     out = loss_module(rows[idx])
-                loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                loss = (
+                    out["loss_critic"]
+                    if value_only
+                    else out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                )
                 optim.zero_grad(set_to_none=True)
                 loss.backward()
                 grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.optim.max_grad_norm)
@@ -198,6 +260,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         metrics = {f"train/{k}": v / count for k, v in sums.items()}
         metrics["train/episodes"] = episodes
         metrics["train/updates"] = updates
+        metrics["train/actor_learns"] = float(not value_only)
         if records:
             metrics["train/success_rate"] = success
             metrics["train/episode_reward"] = sum(r["reward"] for r in records) / len(records)
@@ -207,43 +270,48 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         logger.log(metrics, step=frames)
         pbar.update(n, episodes=len(records), success_rate=None if math.isnan(success) else success)
         t_batch = now
+        if next_eval and frames >= next_eval:
+            logger.log({"eval/validation_success_rate": interim_evaluation()}, step=frames)
+            next_eval += cfg.eval.every_frames
 
         # checkpoint (atomic; 'last' points at it only once complete)
-        counters = {"frames": frames, "episodes": episodes, "updates": updates, "elapsed_s": elapsed + now - start}
+        counters.update(frames=frames, episodes=episodes, updates=updates, elapsed_s=elapsed + now - start)
         checkpointer.save(Checkpointer.capture(modules, counters, generators), step=frames)
 
-        # stop on the frame or time budget
-        if frames >= cfg.collector.total_frames or (budget_s and elapsed + now - start >= budget_s):
+        # stop on the frame budget, or on the safety cap
+        if frames >= cfg.collector.total_frames:
             break
+        if cap_s and elapsed + now - start >= cap_s:
+            stopped_by = "time cap"
+            break
+    loop_s = time.perf_counter() - start
     collector.shutdown()
     pbar.close()
 
-    # ---- final policy, evaluation, learning curve ----------------------------------------------------------
-    policy_path = save_policy(
-        run_dir / "policy.pt",
-        actor,
+    # ---- final policy (the last actor, or the best by validation), evaluation, learning curve -------------------
+    keep_best = cfg.eval.keep_best and counters["best_success"] >= 0
+    finals = {"policy.pt": best_actor if keep_best else actor}
+    if keep_best:
+        finals["policy-last.pt"] = actor
+    meta = {"recipe": cfg.name, "algorithm": cfg.algorithm, "seed": seed, "frames": frames, "episodes": episodes}
+    report = save_and_evaluate(
+        run_dir,
+        finals,
         builder=builder,
         builder_kwargs=actor_kwargs,
-        transforms={"history": cfg.env.history, "window": cfg.env.window},
+        history=cfg.env.history,
+        window=cfg.env.window,
         metadata={
-            "recipe": cfg.name,
-            "algorithm": cfg.algorithm,
-            "seed": seed,
-            "frames": frames,
-            "episodes": episodes,
-            "updates": updates,
+            "policy.pt": {**meta, "selected": "best validation" if keep_best else "last", "updates": updates},
+            "policy-last.pt": {**meta, "selected": "last", "updates": updates},
         },
-    )
-    report = evaluate(
-        str(policy_path),
-        cfg.scenario,
+        scenario=cfg.scenario,
         episodes=cfg.eval.episodes,
         seed=cfg.eval.seed,
         num_envs=cfg.eval.num_envs,
         device=cfg.device,
-        overrides=dict(cfg.env.overrides),
+        overrides=cfg.env.overrides,
     )
-    write_report(report, run_dir / "eval")
     summary = report.summary
     logger.log(
         {f"eval/{k}": v for k, v in summary.items() if isinstance(v, int | float) and not isinstance(v, bool)},
@@ -252,4 +320,15 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     if (run_dir / "episodes.csv").is_file():
         plot_learning_curve(run_dir / "episodes.csv", run_dir / "learning_curve.png")
     logger.close()
-    return summary
+    return {
+        **summary,
+        "training": {
+            "frames": frames,
+            "episodes": episodes,
+            "updates": updates,
+            "wall_s": elapsed + time.perf_counter() - start_time,
+            "frames_per_s": (frames - frames_at_start) / loop_s if loop_s > 0 and frames > frames_at_start else None,
+            "stopped_by": stopped_by,
+            "best_validation_success": counters["best_success"] if counters["best_success"] >= 0 else None,
+        },
+    }

@@ -119,7 +119,29 @@ def test_resume_without_checkpoint_fails(train_ppo, tmp_path):
         train_ppo.main(cfg, run_dir, resume=True)
 
 
-def test_time_budget_stops_training(train_ppo, tmp_path):
-    run_dir, _ = _run(train_ppo, tmp_path, "ppo", ["env.history=0", "collector.time_budget_min=1e-6"])
-    assert Checkpointer(run_dir).last_step() == 128  # one batch, then the budget is spent
+def test_time_cap_stops_training_and_says_so(train_ppo, tmp_path):
+    run_dir, summary = _run(train_ppo, tmp_path, "ppo", ["env.history=0", "collector.time_budget_min=1e-6"])
+    assert Checkpointer(run_dir).last_step() == 128  # one batch, then the safety cap is hit
     assert (run_dir / "policy.pt").is_file()
+    assert summary["training"]["stopped_by"] == "time cap" and summary["training"]["frames"] == 128
+    _, full = _run(train_ppo, tmp_path, "ppo", ["env.history=0"])
+    assert full["training"]["stopped_by"] == "frames" and full["training"]["frames"] == 256
+
+
+@pytest.mark.parametrize("recipe", ["ppo", "lstm_ppo"])
+def test_ppo_starts_from_a_cloned_actor(train_ppo, tmp_path, recipe):
+    extra = ["env.history=0"] if recipe == "ppo" else ["model.lstm_hidden=16", "model.hidden=[16]"]
+    extra += ["pretrain.episodes=6", "pretrain.expert=surge-cast", "pretrain.bc_steps=40", "pretrain.num_envs=6"]
+    extra += ["optim.actor_delay_frames=128", "eval.every_frames=128", "eval.interim_episodes=4", "eval.keep_best=true"]
+    run_dir, summary = _run(train_ppo, tmp_path, recipe, extra)
+    _check_outputs(run_dir, summary)
+    with (run_dir / "metrics.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    bc = [float(r["value"]) for r in rows if r["key"] == "pretrain/loss_bc"]
+    assert len(bc) >= 2 and bc[-1] < bc[0]  # the same BC block as the DDPG recipes cloned the expert
+    assert [r for r in rows if r["key"] == "pretrain/success_rate"]  # the clone was validated
+    # while frames <= actor_delay_frames only the value network learned: no policy loss was applied
+    learns = [float(r["value"]) for r in rows if r["key"] == "train/actor_learns"]
+    assert learns == [0.0, 1.0]
+    meta = torch.load(run_dir / "policy.pt", weights_only=False)["metadata"]
+    assert meta["selected"] == "best validation" and (run_dir / "policy-last.pt").is_file()

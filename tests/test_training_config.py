@@ -17,7 +17,7 @@ def test_builtin_recipes_load_with_the_papers_defaults():
     assert (o.lr_actor, o.lr_critic, o.gamma, o.batch_size) == (1e-5, 1e-4, 0.95, 32)
     assert (paper.model.actor_layers, paper.model.critic_layers) == (2, 3) and paper.recurrent
     sup = load_recipe("lstm_ddpg_supervised")
-    assert sup.pretrain.enabled and sup.pretrain.expert == "dp" and sup.pretrain.bc_steps > 0
+    assert sup.pretrain.enabled and sup.pretrain.expert == "surge-cast" and sup.pretrain.bc_steps > 0
     assert not load_recipe("ddpg").recurrent and load_recipe("ddpg").env.history > 0
 
 
@@ -93,3 +93,26 @@ def test_recipe_paths_resolve_from_the_recipe_folder(tmp_path):
     (tmp_path / "my.yaml").write_text("name: mine\nalgorithm: lstm_ddpg\npretrain: {demos: demos}\n")
     cfg = load_recipe(tmp_path / "my.yaml")
     assert cfg.demos_path() == tmp_path / "demos"
+
+
+@pytest.mark.parametrize(
+    ("recipe", "override", "key"),
+    [
+        ("ppo", "replay.capacity=5", "replay.capacity"),
+        ("lstm_ppo", "exploration.kind=gaussian", "exploration.kind"),
+        ("ppo", "pretrain.critic_steps=5", "pretrain.critic_steps"),
+        ("ddpg", "replay.slice_len=8", "replay.slice_len"),
+        ("lstm_ddpg", "env.history=2", "env.history"),
+        ("lstm_ddpg", "optim.ppo_epochs=2", "optim.ppo_epochs"),
+    ],
+)
+def test_a_key_the_algorithm_does_not_use_is_an_error(recipe, override, key):
+    with pytest.raises(ConfigError, match=rf"'{key}' in .*not used by algorithm"):
+        load_recipe(recipe, [override])
+
+
+def test_shared_plumes_are_for_the_training_env_only():
+    cfg = load_recipe("lstm_ddpg", ["env.num_envs=8", "env.vehicles_per_plume=4"])
+    assert cfg.env.training_overrides() == {"vehicles_per_plume": 4} and cfg.env.overrides == {}
+    with pytest.raises(ConfigError, match="multiple of vehicles_per_plume"):
+        load_recipe("lstm_ddpg", ["env.num_envs=6", "env.vehicles_per_plume=4"])

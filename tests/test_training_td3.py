@@ -152,9 +152,7 @@ def test_recurrent_losses_ignore_padded_steps():
     torch.manual_seed(1)
     b_, _ = learner.critic_loss(other, m)
     torch.testing.assert_close(a, b_)
-    torch.testing.assert_close(
-        masked_bc_loss(actor, td, recurrent=True), masked_bc_loss(actor, other, recurrent=True)
-    )
+    torch.testing.assert_close(masked_bc_loss(actor, td, recurrent=True), masked_bc_loss(actor, other, recurrent=True))
 
 
 def test_expert_labeller_writes_the_experts_heading_and_leaves_the_action():

@@ -6,6 +6,7 @@ too. The recipe scripts (``recipes/train_ddpg.py``, ``recipes/train_ppo.py``) ar
 
 from __future__ import annotations
 
+import os
 import random
 from collections.abc import Mapping
 from pathlib import Path
@@ -22,12 +23,15 @@ from plume_rl.evaluation import check_training_seed, evaluate, write_report
 from plume_rl.exploration import PlumeEpsilonGreedy, gaussian_exploration, ou_exploration
 from plume_rl.models import QCritic, input_dim, lstm_actor, make_primers, mlp_actor, q_critic
 from plume_rl.policies.checkpoint import save_policy
-from plume_rl.policies.registry import resolve_policy
+from plume_rl.policies.registry import PolicySpec, resolve_policy
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.transforms import standard_transforms
 
 __all__ = [
     "ddpg_networks",
+    "set_aside_finals",
+    "stored_keys",
+    "validation_success",
     "exploration_module",
     "expert_data",
     "save_and_evaluate",
@@ -198,6 +202,60 @@ def expert_data(
             spec = env.observation_spec[k[1:] if isinstance(k, tuple) and k[0] == "next" else k]
             out.set(k, torch.zeros(data.batch_size + spec.shape[1:], dtype=spec.dtype))
     return out
+
+
+def stored_keys(env: EnvBase) -> list:
+    """The entries a recipe stores for training: observations (no ground truth), action, flags and their next values.
+
+    Recurrent states written by primers are observations too, so they are stored with the data.
+    """
+    from plume_rl.training.replay import TRAJ_KEY
+
+    obs = [
+        k
+        for k in env.observation_spec.keys(True, True)
+        if k != "outcome" and not (isinstance(k, tuple) and k[0] == "truth")
+    ]
+    nxt = [("next", k) if isinstance(k, str) else ("next", *k) for k in obs]
+    flags = [("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated")]
+    return [*obs, "action", *nxt, *flags, TRAJ_KEY]
+
+
+def validation_success(
+    actor: torch.nn.Module,
+    *,
+    history: int,
+    window: int,
+    scenario: str,
+    episodes: int,
+    seed: int,
+    num_envs: int,
+    device: str = "cpu",
+    overrides: Mapping[str, Any] | None = None,
+) -> float:
+    """The success rate of ``actor`` (deterministic) on ``episodes`` evaluation episodes of ``seed``.
+
+    Recipes call it on the validation seed, never on the test seed, so that choosing a policy by it does not look at
+    the test episodes.
+    """
+    spec = PolicySpec("interim", {"history": history, "window": window}, lambda _env: actor)
+    report = evaluate(
+        spec, scenario, episodes=episodes, seed=seed, num_envs=num_envs, device=device, overrides=dict(overrides or {})
+    )
+    return float(report.summary["success_rate"])
+
+
+def set_aside_finals(run_dir: Path, frames: int) -> None:
+    """On resume: moves an earlier finish's ``policy*.pt`` and ``eval/`` to ``*-step-<frames>`` (never overwritten).
+
+    The resumed run then writes its own final files beside them.
+    """
+    for old in sorted(run_dir.glob("policy*.pt")) + [run_dir / "eval"]:
+        if old.exists():
+            aside = old.with_name(f"{old.stem}-step-{frames}{old.suffix}")
+            if aside.exists():
+                raise FileExistsError(f"{aside} exists; refusing to overwrite it")
+            os.replace(old, aside)
 
 
 def save_and_evaluate(

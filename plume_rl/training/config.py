@@ -23,6 +23,7 @@ from plume_rl.config import ConfigError, from_dict, load_yaml, merge, parse_over
 
 __all__ = [
     "ALGORITHMS",
+    "UNUSED_KEYS",
     "CollectorConfig",
     "EnvConfig",
     "EvalConfig",
@@ -281,9 +282,11 @@ class PretrainConfig:
         bc_steps: Behaviour-cloning updates of the actor before training.
         critic_steps: TD updates of the critic on the expert data before training.
         expert_fraction: Share of each training batch drawn from the expert data during the first frames.
-        expert_frames: Frames over which ``expert_fraction`` and ``bc_weight`` anneal to 0.
+        expert_frames: Frames over which ``expert_fraction`` and ``bc_weight`` anneal linearly to ``expert_floor``
+            times their initial values.
+        expert_floor: The share of ``expert_fraction`` and ``bc_weight`` kept after ``expert_frames`` (0: none).
         bc_weight: Weight of a behaviour-cloning term on expert data added to the actor loss during training, as
-            in TD3+BC (Fujimoto & Gu 2021): the actor loss becomes ``-Q / mean|Q| + bc_weight · BC`` (0: none, the
+            in TD3+BC (Fujimoto & Gu 2021): the actor loss is ``-Q / mean|Q| + bc_weight · BC`` (0: none, the
             paper's setting).
         num_envs: Vehicles run side by side while collecting the demonstrations.
         only_successful: Keep only the expert episodes that found the source.
@@ -308,6 +311,7 @@ class PretrainConfig:
     critic_steps: int = 0
     expert_fraction: float = 0.0
     expert_frames: int = 0
+    expert_floor: float = 0.0
     dagger_rounds: int = 0
     dagger_frames: int = 20_000
     dagger_bc_steps: int = 500
@@ -316,6 +320,8 @@ class PretrainConfig:
         _positive("dagger_frames", self.dagger_frames)
         for name in ("episodes", "bc_steps", "critic_steps", "expert_frames", "dagger_rounds", "dagger_bc_steps"):
             _non_negative(name, getattr(self, name))
+        if not 0 <= self.expert_floor <= 1:
+            raise ValueError(f"expert_floor must be in [0, 1], got {self.expert_floor}")
         if not 0 <= self.expert_fraction <= 1:
             raise ValueError(f"expert_fraction must be in [0, 1], got {self.expert_fraction}")
         _positive("lr", self.lr)
@@ -417,8 +423,6 @@ class RecipeConfig:
             raise ValueError(
                 f"model.frame: {self.model.frame!r} is for the DDPG recipes; PPO acts in the absolute frame"
             )
-        if self.algorithm in ("ppo", "lstm_ppo") and self.pretrain.critic_steps:
-            raise ValueError("pretrain.critic_steps applies to the DDPG recipes only (PPO has no Q critic)")
 
     @property
     def recurrent(self) -> bool:
@@ -433,6 +437,86 @@ class RecipeConfig:
         if not p.is_absolute() and (Path(self.base_dir) / p).exists():
             return Path(self.base_dir) / p
         return p
+
+
+#: Keys (dotted; a section name covers its keys) each algorithm has no use for: setting one is an error at load.
+UNUSED_KEYS: dict[str, tuple[str, ...]] = {
+    "ddpg": (
+        "optim.clip_epsilon",
+        "optim.gae_lambda",
+        "optim.entropy_coef",
+        "optim.ppo_epochs",
+        "replay.slice_len",
+        "model.lstm_hidden",
+        "model.actor_layers",
+        "model.critic_layers",
+    ),
+    "lstm_ddpg": ("optim.clip_epsilon", "optim.gae_lambda", "optim.entropy_coef", "optim.ppo_epochs", "env.history"),
+    "ppo": (
+        "optim.tau",
+        "optim.actor_every",
+        "optim.policy_noise",
+        "optim.noise_clip",
+        "collector.init_random_frames",
+        "replay",
+        "exploration",
+        "model.critic_hidden",
+        "model.num_q",
+        "model.layer_norm",
+        "model.lstm_hidden",
+        "model.actor_layers",
+        "model.critic_layers",
+        "pretrain.critic_steps",
+        "pretrain.expert_frames",
+        "pretrain.expert_floor",
+        "pretrain.expert_fraction",
+        "pretrain.bc_weight",
+        "pretrain.dagger_rounds",
+        "pretrain.dagger_frames",
+        "pretrain.dagger_bc_steps",
+    ),
+    "lstm_ppo": (
+        "optim.tau",
+        "optim.actor_every",
+        "optim.policy_noise",
+        "optim.noise_clip",
+        "collector.init_random_frames",
+        "replay",
+        "exploration",
+        "model.critic_hidden",
+        "model.num_q",
+        "model.layer_norm",
+        "env.history",
+        "pretrain.critic_steps",
+        "pretrain.expert_frames",
+        "pretrain.expert_floor",
+        "pretrain.expert_fraction",
+        "pretrain.bc_weight",
+        "pretrain.dagger_rounds",
+        "pretrain.dagger_frames",
+        "pretrain.dagger_bc_steps",
+    ),
+}
+
+
+def _dotted(data: dict[str, Any], prefix: str = "") -> list[str]:
+    """The dotted keys of the leaves of a nested mapping (scenario overrides and rewards count as leaves)."""
+    keys = []
+    for k, v in data.items():
+        if isinstance(v, dict) and v and k not in ("overrides", "train_reward"):
+            keys += _dotted(v, f"{prefix}{k}.")
+        else:
+            keys.append(prefix + str(k))
+    return keys
+
+
+def _check_used(data: dict[str, Any], source: str) -> None:
+    """Raises on a key the recipe's algorithm would silently ignore."""
+    algorithm = data.get("algorithm")
+    unused = UNUSED_KEYS.get(algorithm, ())
+    for key in _dotted(data):
+        if any(key == u or key.startswith(u + ".") for u in unused):
+            raise ConfigError(f"'{key}' in {source}: not used by algorithm '{algorithm}' (remove it)")
 
 
 def recipe_dir() -> Path:
@@ -477,6 +561,7 @@ def load_recipe(recipe: str | os.PathLike, overrides: list[str] | tuple[str, ...
         data = merge(data, parse_overrides(overrides))
         source = f"{source} (with overrides {list(overrides)})"
     data["base_dir"] = str(path.resolve().parent)
+    _check_used(data, source)
     cfg = from_dict(RecipeConfig, data, source=source)
     _check_references(cfg, source)
     return cfg

@@ -9,6 +9,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import BCLoss, ClipPPOLoss, DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.value import GAE
@@ -56,7 +57,7 @@ def masked_bc_loss(
     """The mean circular distance between the actor's heading and a stored one, over the real steps.
 
     Args:
-        actor: A deterministic heading actor.
+        actor: A heading actor; a stochastic one is cloned by its deterministic heading.
         batch: ``[N]`` transitions, or ``[B, T]`` sequences (each from its stored state at ``t = 0``, e.g. whole
             episodes from :func:`plume_rl.training.replay.pad_episodes`); ``mask_key`` marks real steps if present.
         recurrent: Run the actor in recurrent mode over ``[B, T]``.
@@ -69,7 +70,7 @@ def masked_bc_loss(
     """
     target = batch.get(target_key)
     td = batch.copy()
-    with set_recurrent_mode(recurrent):
+    with set_recurrent_mode(recurrent), set_exploration_type(ExplorationType.DETERMINISTIC):
         actor(td)
     dist = circular_distance(td.get("action"), target)
     mask = batch.get(mask_key, None)

@@ -18,8 +18,8 @@ and evaluates the heads at the data action (value loss), the actor's action (act
 embedding) and the smoothed target action (the clipped double-Q target).
 
 The TD target is ``y = r + γ (1 − terminated) min_j Q'_j(z'_{t+1}, π'(o_{t+1}) + ε)``, with ``ε`` Gaussian noise of
-``policy_noise`` rad clipped to ``±noise_clip`` (target-policy smoothing). The actor loss is ``−mean Q_1`` or, with
-``bc_weight > 0``, ``−Q_1 / mean|Q_1| + bc_weight · BC`` (TD3+BC, Fujimoto & Gu 2021), the BC term being the
+``policy_noise`` rad clipped to ``±noise_clip`` (target-policy smoothing). The actor loss is ``−Q_1 / mean|Q_1|``,
+plus ``bc_weight · BC`` (TD3+BC, Fujimoto & Gu 2021), the BC term being the
 circular distance ``1 − cos(π(o) − a)`` to the expert's heading: on every real row that carries an expert label
 (:data:`~plume_rl.training.dagger.EXPERT_ACTION_KEY`, DAgger), else on the batch's expert rows (negative trajectory
 ids) against their stored action.
@@ -149,7 +149,12 @@ class TD3Learner(nn.Module):
     def actor_loss(
         self, cur: TensorDictBase, mask: torch.Tensor, bc_weight: float
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """``−Q_1(z, π(o))`` (or TD3+BC), with the critic's embedding detached."""
+        """``−Q_1(z, π(o)) / mean|Q_1| (+ bc_weight · BC)``, with the critic's embedding detached.
+
+        The Q term is always divided by its mean magnitude (TD3+BC's ``λ``), so the actor's gradient keeps its scale
+        when the BC weight anneals to 0 (a switch to the raw ``−Q`` would multiply it by ``mean|Q|`` at once, and
+        Adam's second-moment estimate would take ~1/(1 − β₂) steps to catch up).
+        """
         td = cur.copy()
         for key in self.critic.embed_keys:
             td.set(key, td.get(key).detach())
@@ -157,8 +162,9 @@ class TD3Learner(nn.Module):
         with set_recurrent_mode(self.recurrent):
             self.actor(td)
         q = self.critic.heads[0](td).get(("q", "0"))
-        q_term = -_masked_mean(q, mask)
-        info = {"q": float(-q_term.detach())}
+        q_mean = _masked_mean(q, mask)
+        info = {"q": float(q_mean.detach())}
+        q_term = -q_mean / _masked_mean(q.detach().abs(), mask).clamp_min(1e-3)
         if bc_weight <= 0:
             return q_term, info
         labels = td.get(EXPERT_ACTION_KEY, None)
@@ -168,7 +174,7 @@ class TD3Learner(nn.Module):
         else:
             bc = _masked_mean(circular_distance(td.get(ACTION_KEY), labels), mask)
         info["loss_bc"] = float(bc.detach())
-        return q_term / q.detach().abs().mean().clamp_min(1e-3) + bc_weight * bc, info
+        return q_term + bc_weight * bc, info
 
     # ----------------------------------------------------------------------------------------------- update
     def update(self, batch: TensorDictBase, *, update_actor: bool = True, bc_weight: float = 0.0) -> dict[str, float]:
