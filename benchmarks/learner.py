@@ -35,7 +35,7 @@ from plume_rl.models import input_dim, lstm_critic
 from plume_rl.training.blocks import ddpg_networks, exploration_module, stored_keys, training_env
 from plume_rl.training.config import load_recipe
 from plume_rl.training.losses import ddpg_loss
-from plume_rl.training.replay import TrajectoryIds, make_replay_buffer
+from plume_rl.training.replay import TrajectoryIds, make_replay_buffer, sample_batch
 from plume_rl.training.td3 import TD3Learner
 
 
@@ -122,8 +122,8 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> 
         actor_every=o.actor_every,
         recurrent=cfg.recurrent,
     )
-    slice_len = cfg.replay.slice_len if cfg.recurrent else 1
-    rb = make_replay_buffer(collect_frames + 1, None, slice_len=slice_len if cfg.recurrent else None, pad=True)
+    seq = cfg.replay.slice_len if cfg.recurrent else None
+    rb = make_replay_buffer(collect_frames + 1, None, slice_len=seq, pad=True)
     keys, ids = stored_keys(env), TrajectoryIds()
     collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=collect_frames)
     t0, n = time.perf_counter(), 0
@@ -133,23 +133,20 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> 
     collect_fps = n / (time.perf_counter() - t0)
     collector.shutdown()
 
-    n_sample = o.batch_size * slice_len
-
     def sample():
-        batch = rb.sample(n_sample)
-        return batch.reshape(-1, slice_len) if cfg.recurrent else batch
+        return sample_batch(rb, o.batch_size, seq)
 
     batches = [sample() for _ in range(repeats + 3)]
     it = iter(batches)
     out = {
         "recipe": recipe,
-        "batch": f"{o.batch_size} x {slice_len}" if cfg.recurrent else f"{o.batch_size}",
+        "batch": f"{o.batch_size} x {seq}" if cfg.recurrent else f"{o.batch_size}",
         "update_ms": _median_ms(lambda: learner.update(next(it)), repeats),
         "sample_ms": _median_ms(sample, repeats),
         "collect_fps": collect_fps,
     }
     if cfg.recurrent:
-        out["reference_ms"] = _median_ms(_reference_update(cfg, env, rb.sample(n_sample)), repeats)
+        out["reference_ms"] = _median_ms(_reference_update(cfg, env, rb.sample(o.batch_size * seq)), repeats)
     if train_frames:
         from plume_rl.training.runner import train
 

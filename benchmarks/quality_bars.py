@@ -1,43 +1,44 @@
-"""Issue 4's quality bars for the learned policies on ``paper``, over several training seeds.
+"""Issue 10's quality bars for the learned policies on ``paper``: every bar on every training seed.
 
 Usage::
 
-    python benchmarks/quality_bars.py                                  # 3 seeds, 20-min budgets, 1,000 episodes
-    python benchmarks/quality_bars.py --seeds 0 1 --jobs 2 --budget-min 20 --recipes lstm_ddpg_supervised
-    python benchmarks/quality_bars.py --set lstm_ddpg:collector.time_budget_min=10   # per-recipe overrides
+    python benchmarks/quality_bars.py                                       # every recipe, its own frame budget
+    python benchmarks/quality_bars.py --recipes lstm_ddpg_supervised --jobs 1     # seeds 0-4, one run at a time
+    python benchmarks/quality_bars.py --recipes ddpg --seeds 0 --set ddpg:collector.total_frames=100000
+    python benchmarks/quality_bars.py --report runs/quality_bars/bars/results.json   # print earlier results again
 
-Each recipe is trained once per seed with ``plume-rl train`` (``collector.time_budget_min`` = ``--budget-min``,
-which counts the expert's demonstrations and the pretraining too) and its final policy is scored by the evaluation
-protocol on ``--episodes`` evaluation episodes (seed 0: the same episodes for every policy). The classical
-baselines are evaluated on the same episodes. ``--jobs 2`` trains two runs side by side, one thread each, so each
-run gets half of a 2-core machine: a conservative reading of "20 minutes on this 2-core CPU".
+Each recipe is trained once per seed with ``plume-rl train`` on its frame budget (the same seed gives the same
+policy however busy the machine is; wall time and frames/s are printed beside it) and its final policy is scored by
+the evaluation protocol on ``--episodes`` test episodes (evaluation seed 0: the same episodes for every policy). The
+classical baselines are scored on the same episodes. Seeds: 0-4 for ``lstm_ddpg_supervised``, 0-2 for the others,
+unless ``--seeds`` is given. ``--jobs 2`` trains two runs side by side, one thread each (say so beside the times).
 
-It prints one row per run, the mean ± std per recipe, and each bar as PASS / MISS with its margin (``--report
-results.json ...`` prints them again from earlier runs, merged):
+The bars, each checked on every seed (not on the mean):
 
-1. supervised LSTM-DDPG: success ≥ 95 % (the paper: 98.81 %) within the budget;
-2. LSTM-DDPG ≥ DDPG in success, with fewer steps;
-3. convergent episodes fewer than the paper's (330 supervised, 183 LSTM-DDPG, 413 DDPG); the table also gives the
-   episodes until the 100-episode moving training success first reaches 90 %
-   (:func:`plume_rl.evaluation.episodes_to_success`);
-4. the supervised LSTM-DDPG beats every classical baseline in mean steps to the source (over the episodes that
-   found it) at equal or better success.
+1. ``ddpg`` ≥ 97.24 %, ``lstm_ddpg`` ≥ 98.03 %, ``lstm_ddpg_supervised`` ≥ 98.81 % success (Table I);
+2. ``lstm_ddpg_supervised``: fewer mean steps than surge/cast at equal or better success;
+3. convergence: the episodes until the 100-episode moving training success first reaches 95 %
+   (:func:`plume_rl.evaluation.episodes_to_success`) against the paper's convergent episodes (330 supervised, 183
+   LSTM-DDPG, 413 DDPG). The paper's "convergent episode" is where its training curve levels off; ours is the first
+   time a moving window of training episodes, with exploration noise on, reaches 95 % success.
+
+PPO and recurrent PPO have no Table I bar (the paper reports PPO as weaker); their rows stand beside the others.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import statistics
-import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+PAPER_SUCCESS = {"ddpg": 0.9724, "lstm_ddpg": 0.9803, "lstm_ddpg_supervised": 0.9881}
 PAPER_CONVERGENCE = {"lstm_ddpg_supervised": 330, "lstm_ddpg": 183, "ddpg": 413}
-BASELINES = ("surge-cast", "infotaxis", "dp", "upflow")
-REACH_LEVEL = 0.9
+DEFAULT_SEEDS = {"lstm_ddpg_supervised": [0, 1, 2, 3, 4]}
+BASELINES = ("surge-cast", "dp", "upflow")
+REACH_LEVEL = 0.95
 
 
 def _one_thread() -> None:
@@ -47,19 +48,13 @@ def _one_thread() -> None:
 
 
 def train_one(recipe: str, seed: int, overrides: list[str], root: str) -> dict:
-    """Trains ``recipe`` with ``seed`` and returns its final evaluation, convergence and training time."""
-    from plume_rl.evaluation import convergence_from_log
+    """Trains ``recipe`` with ``seed``; returns its test figures, training figures and convergence."""
+    from plume_rl.evaluation import episodes_to_success, read_training_log
     from plume_rl.training.runner import train
 
-    t0 = time.perf_counter()
     run_dir, summary = train(recipe, [*overrides, f"seed={seed}"], root=Path(root) / f"seed{seed}")
-    wall = time.perf_counter() - t0
     log = run_dir / "episodes.csv"
-    elapsed = None
-    with (run_dir / "metrics.csv").open(newline="") as f:
-        for row in csv.reader(f):
-            if row[1] == "time/elapsed_s":
-                elapsed = float(row[2])
+    training = summary.get("training", {})
     return {
         "recipe": recipe,
         "seed": seed,
@@ -68,26 +63,28 @@ def train_one(recipe: str, seed: int, overrides: list[str], root: str) -> dict:
         "steps": summary["mean_steps"],
         "found_steps": summary.get("mean_steps_found"),
         "reward": summary["mean_reward"],
-        "convergent": convergence_from_log(log) if log.is_file() else None,
-        "train_s": elapsed,
-        "wall_s": wall,
+        "episodes_to_95": episodes_to_success(read_training_log(log).success, REACH_LEVEL) if log.is_file() else None,
+        **{k: training.get(k) for k in ("frames", "pretrain_frames", "wall_s", "frames_per_s", "stopped_by")},
+        "clone_validation": training.get("clone_validation_success"),
+        "best_validation": training.get("best_validation_success"),
     }
 
 
-def _mean_std(values: list[float]) -> str:
+def _mean_std(values: list[float], spec: str = "{:.4g}") -> str:
+    if not values:
+        return "/"
     if len(values) == 1:
-        return f"{values[0]:.4g}"
-    return f"{statistics.mean(values):.4g} ± {statistics.stdev(values):.2g}"
+        return spec.format(values[0])
+    return f"{spec.format(statistics.mean(values))} ± {spec.format(statistics.stdev(values))}"
 
 
 def main() -> None:
     """Runs the trainings and the baselines, prints the bars."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--recipes", nargs="+", default=["lstm_ddpg_supervised", "lstm_ddpg", "ddpg"])
-    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    ap.add_argument("--budget-min", type=float, default=20.0)
+    ap.add_argument("--recipes", nargs="+", default=["lstm_ddpg_supervised", "lstm_ddpg", "ddpg", "ppo", "lstm_ppo"])
+    ap.add_argument("--seeds", nargs="+", type=int, default=None, help="default: 0-4 supervised, 0-2 the others")
     ap.add_argument("--episodes", type=int, default=1000)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--set", nargs="*", default=[], metavar="RECIPE:KEY=VALUE", help="per-recipe overrides")
     ap.add_argument("--baselines", nargs="*", default=list(BASELINES), help="classical baselines to score (none: skip)")
     ap.add_argument("--out", default="runs/quality_bars")
@@ -111,20 +108,23 @@ def main() -> None:
         if not sep or recipe not in per_recipe:
             raise SystemExit(f"--set {item!r}: expected RECIPE:KEY=VALUE with RECIPE one of {args.recipes}")
         per_recipe[recipe].append(kv)
-    common = [f"collector.time_budget_min={args.budget_min}", f"eval.episodes={args.episodes}"]
+    common = [f"eval.episodes={args.episodes}"]
     for r in args.recipes:  # every config error before any training
         load_recipe(r, [*common, *per_recipe[r]])
     out = create_run_dir("bars", args.out)
     print(f"report folder: {out}", flush=True)
 
-    jobs = [(r, s, [*common, *per_recipe[r]], str(out / r)) for r in args.recipes for s in args.seeds]
+    jobs = [
+        (r, s, [*common, *per_recipe[r]], str(out / r))
+        for r in args.recipes
+        for s in (args.seeds if args.seeds is not None else DEFAULT_SEEDS.get(r, [0, 1, 2]))
+    ]
+    results = []
     with ProcessPoolExecutor(max_workers=args.jobs, initializer=_one_thread if args.jobs > 1 else None) as pool:
-        futures = [pool.submit(train_one, *j) for j in jobs]
-        results = []
-        for fut in futures:
-            res = fut.result()
-            results.append(res)
-            print(json.dumps(res), flush=True)
+        for fut in [pool.submit(train_one, *j) for j in jobs]:
+            results.append(fut.result())
+            print(json.dumps(results[-1]), flush=True)
+            (out / "results.json").write_text(json.dumps({"runs": results, "baselines": {}}, indent=1))
 
     from plume_rl.evaluation import evaluate
 
@@ -133,71 +133,52 @@ def main() -> None:
         s = evaluate(name, "paper", episodes=args.episodes).summary
         base[name] = {"success": s["success_rate"], "steps": s["mean_steps"], "found_steps": s["mean_steps_found"]}
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": base}, indent=1))
-
     report(results, base)
 
 
-def _reach(run: dict) -> int | None:
-    """Episodes until the run's 100-episode moving training success rate first reaches 90 %."""
-    from plume_rl.evaluation import episodes_to_success, read_training_log
-
-    log = Path(run["run_dir"]) / "episodes.csv"
-    return episodes_to_success(read_training_log(log).success, REACH_LEVEL) if log.is_file() else None
-
-
 def report(results: list[dict], base: dict[str, dict]) -> None:
-    """Prints the per-recipe table and the bars from the runs' results and the baselines' summaries."""
+    """Prints one row per run, the per-recipe mean ± std and worst seed, the baselines, and the bars."""
+    print("\n| recipe | seed | success | mean steps | steps to the source | episodes to 95 % | frames | wall min |")
+    print("|---|---|---|---|---|---|---|---|")
+    for x in results:
+        wall = f"{x['wall_s'] / 60:.1f}" if x.get("wall_s") else "/"
+        fps = f" ({x['frames_per_s']:.0f}/s)" if x.get("frames_per_s") else ""
+        stop = " (time cap)" if x.get("stopped_by") == "time cap" else ""
+        print(
+            f"| {x['recipe']} | {x['seed']} | {x['success']:.2%} | {x['steps']:.1f} | {x['found_steps']:.1f} |"
+            f" {x['episodes_to_95'] or 'never'} | {x.get('frames')}{fps}{stop} | {wall} |"
+        )
     recipes = list(dict.fromkeys(x["recipe"] for x in results))
     by = {r: [x for x in results if x["recipe"] == r] for r in recipes}
-    cols = ["recipe", "seeds", "success", "mean steps", "steps to the source", "convergent episodes"]
-    print("\n| " + " | ".join([*cols, "episodes to 90 %", "training s"]) + " |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("\n| recipe | seeds | success mean ± std | worst seed | mean steps |")
+    print("|---|---|---|---|---|")
     for r, rows in by.items():
-        conv = [x["convergent"] for x in rows if x["convergent"] is not None]
-        reach = [_reach(x) for x in rows]
-        found = [x["found_steps"] for x in rows if x["found_steps"] == x["found_steps"]]  # NaN: nothing found
+        s = [x["success"] for x in rows]
         print(
-            f"| {r} | {len(rows)} | {_mean_std([x['success'] for x in rows])} | {_mean_std([x['steps'] for x in rows])}"
-            f" | {_mean_std(found) if found else '/'}"
-            f" | {conv}"
-            f" | {reach}"
-            f" | {_mean_std([x['train_s'] for x in rows if x['train_s'] is not None])} |"
+            f"| {r} | {len(rows)} | {_mean_std(s, '{:.2%}')} | {min(s):.2%} | "
+            f"{_mean_std([x['steps'] for x in rows], '{:.1f}')} |"
         )
     for name, b in base.items():
-        print(f"| {name} (baseline) | - | {b['success']:.4g} | {b['steps']:.4g} | {b['found_steps']:.4g} | / | / | - |")
+        print(f"| {name} (baseline) | - | {b['success']:.2%} | - | {b['steps']:.1f} |")
 
-    def mean(r: str, key: str) -> float:
-        vals = [x[key] for x in by[r] if x[key] == x[key]]
-        return statistics.mean(vals) if vals else float("nan")
-
-    print("\nBars:")
-    if "lstm_ddpg_supervised" in by:
-        worst = min(x["success"] for x in by["lstm_ddpg_supervised"])
-        m = mean("lstm_ddpg_supervised", "success")
-        slowest = max(x["train_s"] or 0.0 for x in by["lstm_ddpg_supervised"]) / 60
-        verdict = "PASS" if m >= 0.95 else "MISS"
+    print("\nBars (every seed):")
+    for r, paper in PAPER_SUCCESS.items():
+        if r in by:
+            worst = min(x["success"] for x in by[r])
+            verdict = "PASS" if worst >= paper else "MISS"
+            print(f"1. {r} >= {paper:.2%} on every seed: {verdict} (worst seed {worst:.2%})")
+    if "lstm_ddpg_supervised" in by and "surge-cast" in base:
+        b = base["surge-cast"]
+        ok = all(x["success"] >= b["success"] and x["steps"] < b["steps"] for x in by["lstm_ddpg_supervised"])
         print(
-            f"1. supervised success >= 95%: {verdict} (mean {m:.2%}, worst seed {worst:.2%}; "
-            f"longest training {slowest:.1f} min)"
+            f"2. supervised: fewer steps than surge/cast ({b['steps']:.1f}) at >= its success ({b['success']:.2%}) "
+            f"on every seed: {'PASS' if ok else 'MISS'}"
         )
-    if {"lstm_ddpg", "ddpg"} <= by.keys():
-        ds = mean("lstm_ddpg", "success") - mean("ddpg", "success")
-        dk = mean("lstm_ddpg", "steps") - mean("ddpg", "steps")
-        verdict = "PASS" if ds >= 0 and dk < 0 else "MISS"
-        print(f"2. LSTM-DDPG >= DDPG in success, fewer steps: {verdict} (Δsuccess {ds:+.2%}, Δsteps {dk:+.1f})")
     for r, paper in PAPER_CONVERGENCE.items():
         if r in by:
-            conv = [x["convergent"] for x in by[r]]
-            ok = all(c is not None and c < paper for c in conv)
-            print(f"3. {r} converges in < {paper} episodes: {'PASS' if ok else 'MISS'} ({conv})")
-    if "lstm_ddpg_supervised" in by:
-        ms, mk = mean("lstm_ddpg_supervised", "success"), mean("lstm_ddpg_supervised", "found_steps")
-        for name, b in base.items():
-            ok = ms >= b["success"] and mk < b["found_steps"]
-            print(
-                f"4. supervised vs {name}: {'PASS' if ok else 'MISS'} (success {ms:.2%} vs {b['success']:.2%}, "
-                f"steps to the source {mk:.1f} vs {b['found_steps']:.1f})"
-            )
+            reach = [x["episodes_to_95"] for x in by[r]]
+            ok = all(c is not None and c < paper for c in reach)
+            print(f"3. {r} reaches 95 % training success in < {paper} episodes: {'PASS' if ok else 'MISS'} ({reach})")
 
 
 if __name__ == "__main__":

@@ -309,6 +309,12 @@ def _train(args: argparse.Namespace) -> int:
     episodes = args.rerun_episodes if args.rerun else 0
     run_dir, summary = train(recipe, overrides, resume=args.resume, root=args.root, rerun_episodes=episodes)
     print(f"run {run_dir}: success rate {summary['success_rate']:.1%}, mean steps {summary['mean_steps']:.1f}")
+    t = summary.get("training") or {}
+    if t:
+        fps = f", {t['frames_per_s']:.0f} frames/s in the training loop" if t.get("frames_per_s") else ""
+        print(f"trained {t['frames']} frames in {t['wall_s'] / 60:.1f} min{fps}; stopped by {t['stopped_by']}")
+        if t["stopped_by"] == "time cap":
+            print("the safety cap (collector.time_budget_min) ended the run before its frame budget", file=sys.stderr)
     if episodes:
         print(f"recorded {episodes} episodes of the final policy: plume-rl view {run_dir / RERUN_FILE}")
     return 0

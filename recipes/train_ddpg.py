@@ -40,6 +40,7 @@ from plume_rl.training.replay import (
     TrajectoryIds,
     make_replay_buffer,
     recompute_states,
+    sample_batch,
 )
 from plume_rl.training.td3 import TD3Learner
 
@@ -116,15 +117,9 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     )
 
     # ---- Replay: transitions (MLP) or padded slices (LSTM); expert data in a buffer of its own, mixed into batches
-    slice_len = cfg.replay.slice_len if cfg.recurrent else 1
+    seq = cfg.replay.slice_len if cfg.recurrent else None  # slices of seq steps, or transitions
     n_batch = o.batch_size
-    rb = make_replay_buffer(
-        cfg.replay.capacity,
-        None,
-        slice_len=slice_len if cfg.recurrent else None,
-        prioritized=cfg.replay.prioritized,
-        pad=cfg.recurrent,
-    )
+    rb = make_replay_buffer(cfg.replay.capacity, None, slice_len=seq, pad=True)
     keys = stored_keys(env) + ([EXPERT_ACTION_KEY] if labeller else [])
     expert = expert_rb = None
     if p.enabled:
@@ -149,7 +144,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         nonlocal expert_rb
         if cfg.recurrent:
             recompute_states(expert, actor, critic.trunk)
-        expert_rb = make_replay_buffer(len(expert), None, slice_len=slice_len if cfg.recurrent else None, pad=True)
+        expert_rb = make_replay_buffer(len(expert), None, slice_len=seq, pad=True)
         expert_rb.extend(expert)
 
     def expert_weight(frames_done: int) -> float:
@@ -166,16 +161,14 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         n_exp = round(share * n_batch) if len(rb) else n_batch
         parts = []
         if n_exp and expert_rb is not None:
-            parts.append(expert_rb.sample(n_exp * slice_len))
+            parts.append(sample_batch(expert_rb, n_exp, seq))
         if n_batch - n_exp and len(rb):
-            parts.append(rb.sample((n_batch - n_exp) * slice_len))
-        batch = torch.cat(parts, 0)
-        return batch.reshape(-1, slice_len) if cfg.recurrent else batch
+            parts.append(sample_batch(rb, n_batch - n_exp, seq))
+        return torch.cat(parts, 0)
 
     def labelled_batch() -> TensorDict:
         """Slices (LSTM) or transitions of the clone's own rollouts, with the expert's labels (DAgger)."""
-        own = rb.sample(n_batch * slice_len)
-        return own.reshape(-1, slice_len) if cfg.recurrent else own
+        return sample_batch(rb, n_batch, seq)
 
     # ---- Run state: checkpoints, metrics, counters; restored on resume
     ckpt = Checkpointer(run_dir)

@@ -259,3 +259,18 @@ def test_beats_random_on_steady(cls, random_success):
     env = plume_rl.make_env("steady", 32, seed=1)
     summary = summarize(run_episodes(env, cls(env), 64))
     assert summary["success_rate"] > random_success + 0.2
+
+
+def test_first_zigzag_side_follows_the_initial_heading_not_the_batch_row(steady):
+    # flow along +x: upflow is pi; headings pi/2 (+y) and -pi/2 lie on either side of it
+    def first_sides(headings):
+        policy = SurgeCastPolicy(steady)
+        td = obs(len(headings), init=[True] * len(headings))
+        td.set("heading", torch.tensor(headings).reshape(-1, 1))
+        dev = wrapped(policy(td)["action"].squeeze(-1) - math.pi)
+        return torch.sign(dev).tolist()
+
+    a = first_sides([math.pi / 2, -math.pi / 2, math.pi / 2])
+    b = first_sides([-math.pi / 2, math.pi / 2, math.pi / 2])
+    assert a[0] == -a[1] and a[0] == a[2]  # the same heading, the same side, whatever the row
+    assert b == [a[1], a[0], a[2]]

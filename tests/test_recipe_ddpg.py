@@ -26,7 +26,6 @@ TINY = [
     "optim.updates_per_batch=2",
     "optim.batch_size=8",
     "replay.capacity=4000",
-    "replay.slice_len=8",
     "eval.episodes=8",
     "eval.num_envs=8",
 ]
@@ -52,7 +51,7 @@ def _outputs_ok(run_dir):
     ("recipe", "exploration"), [("ddpg", "gaussian"), ("ddpg", "ou"), ("lstm_ddpg", "plume_epsilon")]
 )
 def test_recipe_runs_end_to_end(recipe, exploration, tmp_path):
-    extra = [f"exploration.kind={exploration}"] + (["env.history=2"] if recipe == "ddpg" else [])
+    extra = [f"exploration.kind={exploration}"] + (["env.history=2"] if recipe == "ddpg" else ["replay.slice_len=8"])
     if exploration == "ou":  # training rewards: the training env's only; the evaluation keeps eq. 28
         extra += [f"env.train_reward.{k}={v}" for k, v in STEP_COST.items()]
     run_dir, summary = train(recipe, TINY + extra, root=tmp_path)
@@ -75,7 +74,7 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
         return buffers[-1]
 
     monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
-    over = [*TINY, "pretrain.episodes=8", "pretrain.bc_steps=60", "pretrain.critic_steps=10"]
+    over = [*TINY, "replay.slice_len=8", "pretrain.episodes=8", "pretrain.bc_steps=300", "pretrain.critic_steps=10"]
     over += ["pretrain.expert_frames=256", "pretrain.only_successful=false", "pretrain.num_envs=4"]
     run_dir, _ = train("lstm_ddpg_supervised", over, root=tmp_path)
     _outputs_ok(run_dir)
@@ -100,7 +99,14 @@ def _metric(run_dir, key):
 
 
 def test_upflow_frame_bc_term_actor_delay_and_keep_best(tmp_path):
-    over = [*TINY, "pretrain.episodes=8", "pretrain.bc_steps=20", "pretrain.critic_steps=5", "pretrain.num_envs=8"]
+    over = [
+        *TINY,
+        "replay.slice_len=8",
+        "pretrain.episodes=8",
+        "pretrain.bc_steps=20",
+        "pretrain.critic_steps=5",
+        "pretrain.num_envs=8",
+    ]
     over.append("pretrain.only_successful=false")
     over += ["model.frame=upflow", "pretrain.bc_weight=1.0", "pretrain.expert_frames=10000"]
     over += ["optim.actor_delay_frames=128", "eval.every_frames=64", "eval.interim_episodes=8", "eval.keep_best=true"]
@@ -132,7 +138,7 @@ def test_resume_after_a_kill_continues_the_run(tmp_path, monkeypatch):
                 yield batch
 
     monkeypatch.setattr(torchrl.collectors, "Collector", DyingCollector)
-    over = [*TINY, "collector.total_frames=512"]
+    over = [*TINY, "replay.slice_len=8", "collector.total_frames=512"]
     with pytest.raises(_Killed):
         train("lstm_ddpg", over, root=tmp_path)
     run_dir = tmp_path / "lstm_ddpg"

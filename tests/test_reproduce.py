@@ -16,6 +16,11 @@ def test_reproduce_smoke_profile(tmp_path, capsys):
         assert column in table
     assert "(98.81%)" in table and "(13.10%)" in table  # the paper's success rates beside ours
     assert " ± " in table  # two seeds: mean ± std
+    assert "Success, worst seed" in table and "Success per seed" in table
+    per_seed = next(line for line in table.splitlines() if line.startswith("| Success per seed"))
+    cells = per_seed.split("|")[2:-1]  # dp, ddpg, ...: the baselines have one figure, learned methods one per seed
+    assert cells[0].count("%") == 1 and cells[1].count("%") == 2
+    assert "Episodes to 95 % training success" in table
     assert len(list((out / "runs").iterdir())) == 8  # 4 learned methods x 2 seeds
     figures = sorted(p.name for p in (out / "figures").iterdir())
     assert figures == [

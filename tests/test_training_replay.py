@@ -4,7 +4,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from plume_rl.training.replay import TRAJ_KEY, TrajectoryIds, make_replay_buffer, prioritized_replay_available
+from plume_rl.training.replay import MASK_KEY, TRAJ_KEY, TrajectoryIds, make_replay_buffer
 
 
 def _episodes(ids_and_lengths, key=TRAJ_KEY):
@@ -49,15 +49,19 @@ def test_trajectory_ids_stay_unique_across_collectors():
     assert resumed.state_dict() == {"offset": 3, "max_id": 4}
 
 
-def test_bad_sizes_and_unavailable_prioritized_replay():
+def test_bad_sizes():
     with pytest.raises(ValueError, match="capacity"):
         make_replay_buffer(0, 4)
     with pytest.raises(ValueError, match="slice_len"):
         make_replay_buffer(10, 4, slice_len=0)
-    if prioritized_replay_available():
-        rb = make_replay_buffer(100, 4, prioritized=True)
-        rb.extend(_episodes([(0, 10)]))
-        assert rb.sample().numel() == 4
-    else:
-        with pytest.raises(RuntimeError, match="torch 2.14"):
-            make_replay_buffer(100, 4, prioritized=True)
+
+
+def test_padded_slices_reshape_and_mask_the_short_episodes():
+    rb = make_replay_buffer(100, None, slice_len=8, pad=True)
+    rb.extend(_episodes([(0, 3), (1, 20)]))
+    batch = rb.sample(64).reshape(-1, 8)
+    mask = batch.get(MASK_KEY)
+    ids = batch.get(TRAJ_KEY)
+    assert (ids == ids[:, :1]).all()  # a slice never joins two episodes
+    short = ids[:, 0] == 0
+    assert (mask[short].sum(1) == 3).all() and mask[~short].all()  # the 3-step episode's slices are padded

@@ -4,7 +4,8 @@ Every vehicle runs its own three-state machine, from its own measurements only (
 
 * **find plume** — before the first detection: zigzag across the (running-mean) flow, legs at ``±find_angle`` from
   upflow, so that the vehicle sweeps crosswind while it works its way upflow. The first leg lasts half as long as the
-  others so that the sweep is centred on the start; legs grow by ``find_growth``.
+  others so that the sweep is centred on the start, and goes to the side of upflow that the vehicle's (random)
+  initial heading points to; legs grow by ``find_growth``.
 * **track-in / surge** — within ``lambda_`` seconds of the last detection: head against the flow measured right now,
   offset by ``surge_offset`` towards the side on which the plume was last re-acquired (the plume's centre lies on the
   side the vehicle was casting towards when it hit the plume's edge).
@@ -138,8 +139,11 @@ class SurgeCastPolicy(PlumePolicy):
         self.last_time = torch.where(mask, t, self.last_time)
         self.last_point = torch.where(m2, pos, self.last_point)
         self.side = torch.where(mask, 1.0, self.side)
-        # first zigzag leg: half a leg, towards alternating sides across the batch (no random draw needed)
-        first = torch.where(torch.arange(mask.shape[0], device=mask.device) % 2 == 0, 1.0, -1.0)
+        # first zigzag leg: half a leg, towards the side of upflow the vehicle's random initial heading points to;
+        # a function of what the vehicle observes, not of its row in the batch, so that a learner can imitate it
+        up = torch.atan2(-flow[:, 1], -flow[:, 0])
+        cross = torch.sin(tensordict.get("heading").reshape(-1) - up)
+        first = torch.where(cross >= 0, 1.0, -1.0)
         self.sign = torch.where(mask, first, self.sign)
         self.leg_end = torch.where(mask, t + 0.5 * self.find_leg, self.leg_end)
         self.legs = torch.where(mask, 0, self.legs)

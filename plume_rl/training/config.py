@@ -232,12 +232,10 @@ class ReplayConfig:
     Attributes:
         capacity: Transitions kept.
         slice_len: Length of the sequence slices sampled for recurrent training (``SliceSampler``).
-        prioritized: Prioritized replay (needs torchrl's compiled extension, i.e. torch 2.14.x).
     """
 
     capacity: int = 200_000
     slice_len: int = 32
-    prioritized: bool = False
 
     def __post_init__(self) -> None:
         _positive("capacity", self.capacity)

@@ -24,21 +24,12 @@ __all__ = [
     "episode_bounds",
     "pad_episodes",
     "make_replay_buffer",
-    "prioritized_replay_available",
     "recompute_states",
+    "sample_batch",
 ]
 
 #: Real (True) vs padded (False) steps of a padded batch (``SliceSampler(pad_output=True)``, :func:`pad_episodes`).
 MASK_KEY = ("collector", "mask")
-
-
-def prioritized_replay_available() -> bool:
-    """Whether torchrl's compiled extension (segment trees, needed by prioritized replay) loads with this torch."""
-    try:
-        import torchrl._torchrl  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def make_replay_buffer(
@@ -46,9 +37,6 @@ def make_replay_buffer(
     batch_size: int | None,
     *,
     slice_len: int | None = None,
-    prioritized: bool = False,
-    alpha: float = 0.6,
-    beta: float = 0.4,
     device: torch.device | str = "cpu",
     pad: bool = False,
 ) -> TensorDictReplayBuffer:
@@ -60,9 +48,6 @@ def make_replay_buffer(
             ``batch_size · slice_len`` transitions, flat, each slice inside one trajectory (shorter episodes give
             shorter slices). ``None``: give the size to every ``sample(n)`` call (``n`` transitions).
         slice_len: Slice length for recurrent training.
-        prioritized: Prioritized replay (Schaul et al. 2016).
-        alpha: Priority exponent.
-        beta: Importance-weight exponent.
         device: Storage device.
         pad: With ``slice_len``: every slice is ``slice_len`` steps, a short one padded by repeating its last step,
             and ``("collector", "mask")`` marks the real steps, so a sample reshapes to ``[n, slice_len]``.
@@ -72,33 +57,15 @@ def make_replay_buffer(
 
     Raises:
         ValueError: On a non-positive size.
-        RuntimeError: If ``prioritized`` and torchrl's extension does not load (torch 2.13.0; use torch 2.14.x).
     """
     sizes = {"capacity": capacity, "batch_size": batch_size or 1, "slice_len": 1 if slice_len is None else slice_len}
     for name, v in sizes.items():
         if v < 1:
             raise ValueError(f"{name} must be >= 1, got {v}")
-    if prioritized and not prioritized_replay_available():
-        raise RuntimeError(
-            "prioritized replay needs torchrl's compiled extension, which does not load with torch "
-            f"{torch.__version__} (it does with torch 2.14.x); set replay.prioritized=false"
-        )
     storage = LazyTensorStorage(capacity, device=device)
     if slice_len is None:
-        if prioritized:
-            from torchrl.data import PrioritizedSampler
-
-            sampler = PrioritizedSampler(capacity, alpha=alpha, beta=beta)
-        else:
-            sampler = RandomSampler()
-        return TensorDictReplayBuffer(storage=storage, sampler=sampler, batch_size=batch_size)
-    kw = dict(slice_len=slice_len, traj_key=TRAJ_KEY, strict_length=False, pad_output=pad)
-    if prioritized:
-        from torchrl.data import PrioritizedSliceSampler
-
-        sampler = PrioritizedSliceSampler(capacity, alpha=alpha, beta=beta, **kw)
-    else:
-        sampler = SliceSampler(**kw)
+        return TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size)
+    sampler = SliceSampler(slice_len=slice_len, traj_key=TRAJ_KEY, strict_length=False, pad_output=pad)
     return TensorDictReplayBuffer(
         storage=storage, sampler=sampler, batch_size=None if batch_size is None else batch_size * slice_len
     )
@@ -205,3 +172,17 @@ def pad_episodes(data: TensorDictBase, traj_key=TRAJ_KEY) -> TensorDictBase:
     out = data[starts.unsqueeze(1) + offset]
     out.set(MASK_KEY, steps.unsqueeze(0) < lengths.unsqueeze(1))
     return out
+
+
+def sample_batch(rb: TensorDictReplayBuffer, n: int, slice_len: int | None = None) -> TensorDictBase:
+    """``n`` transitions ``[n]``, or ``n`` padded slices ``[n, slice_len]`` from a ``pad=True`` slice buffer.
+
+    :data:`MASK_KEY` is always there for slices (the sampler leaves it out when no slice needed padding), so that
+    batches from several buffers concatenate.
+    """
+    if slice_len is None:
+        return rb.sample(n)
+    batch = rb.sample(n * slice_len)
+    if MASK_KEY not in batch.keys(True, True):
+        batch.set(MASK_KEY, torch.ones(batch.shape[0], dtype=torch.bool, device=batch.device))
+    return batch.reshape(n, slice_len)

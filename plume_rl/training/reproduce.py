@@ -2,7 +2,10 @@
 
 Each learned method is a recipe trained with the profile's budget, once per seed. The DP expert and the classical
 baselines are evaluated directly. Every column is scored by the same evaluation protocol (:mod:`plume_rl.evaluation`).
-With several seeds a cell shows ``mean ± std``; the paper's value follows in brackets.
+With several seeds a cell shows ``mean ± std``; the paper's value follows in brackets. The success rate is also
+given per seed and for the worst seed, and the convergence as the episodes each run needs until its 100-episode
+moving training success first reaches 95 % (:func:`plume_rl.evaluation.episodes_to_success`) beside the paper's
+"convergent episodes" (:func:`plume_rl.evaluation.convergent_episode`: within ±5 points of the final rate).
 """
 
 from __future__ import annotations
@@ -33,13 +36,9 @@ PAPER_TABLE: dict[str, dict[str, float | None]] = {
 #: Budgets: recipe overrides applied to every learned method (``supervised``: to the supervised one only), and the
 #: evaluation size.
 PROFILES: dict[str, dict[str, Any]] = {
-    # 10 min for the supervised recipe (its demonstrations and pretraining take ~2 of them), 5 for each other one
-    "quick": {
-        "overrides": ["collector.time_budget_min=5"],
-        "supervised": ["collector.time_budget_min=10"],
-        "episodes": 200,
-    },
-    "full": {"overrides": ["collector.time_budget_min=60"], "episodes": 1000},
+    # frame budgets, so that a seed gives the same table on a busy machine as on a quiet one
+    "quick": {"overrides": ["collector.total_frames=100000"], "episodes": 200},
+    "full": {"overrides": [], "episodes": 1000},  # every recipe's own frame budget
     "smoke": {  # seconds: for tests
         "overrides": [
             "scenario=steady",
@@ -48,11 +47,14 @@ PROFILES: dict[str, dict[str, Any]] = {
             "collector.frames_per_batch=64",
             "collector.total_frames=128",
             "optim.batch_size=8",
-            "optim.ppo_epochs=1",
-            "replay.capacity=2000",
-            "replay.slice_len=8",
             "eval.num_envs=8",
         ],
+        "per_recipe": {  # keys only some algorithms use (any other is an error at load)
+            "ddpg": ["replay.capacity=2000"],
+            "lstm_ddpg": ["replay.capacity=2000", "replay.slice_len=8"],
+            "lstm_ddpg_supervised": ["replay.capacity=2000", "replay.slice_len=8"],
+            "ppo": ["optim.ppo_epochs=1"],
+        },
         "supervised": [
             "pretrain.episodes=4",
             "pretrain.only_successful=false",
@@ -73,12 +75,14 @@ ROWS: tuple[tuple[str, str, str], ...] = (
     ("Average steps", "steps", "{:.1f}"),
     ("Reward per step", "rps", "{:.4f}"),
     ("Convergent episodes", "conv", "{:.0f}"),
+    ("Episodes to 95 % training success", "to95", "{:.0f}"),
     ("Success rate", "success", "{:.2%}"),
 )
 
 
-def _cells(summary: dict[str, float], convergent: int | None) -> dict[str, float | None]:
+def _cells(summary: dict[str, float], convergent: int | None, to95: int | None = None) -> dict[str, float | None]:
     return {
+        "to95": to95,
         "min": summary["min_reward"],
         "max": summary["max_reward"],
         "avg": summary["mean_reward"],
@@ -119,7 +123,7 @@ def reproduce(
     Returns:
         ``(folder, markdown table)``.
     """
-    from plume_rl.evaluation import convergence_from_log, evaluate
+    from plume_rl.evaluation import convergence_from_log, episodes_to_success, evaluate, read_training_log
     from plume_rl.runs import create_run_dir
     from plume_rl.training.runner import train
 
@@ -140,12 +144,14 @@ def reproduce(
     first_runs: dict[str, Path] = {}
     for name in LEARNED:
         for s in seeds:
-            extra = prof.get("supervised", []) if name == "lstm_ddpg_supervised" else []
+            extra = [*prof.get("per_recipe", {}).get(name, [])]
+            extra += prof.get("supervised", []) if name == "lstm_ddpg_supervised" else []
             run_dir, summary = train(name, [*overrides, *extra, f"seed={s}"], root=folder / "runs")
             first_runs.setdefault(name, run_dir)
             log = run_dir / "episodes.csv"
             conv = convergence_from_log(log) if log.is_file() else None
-            cells.setdefault(name, []).append(_cells(summary, conv))
+            to95 = episodes_to_success(read_training_log(log).success, 0.95) if log.is_file() else None
+            cells.setdefault(name, []).append(_cells(summary, conv, to95))
     for name in BASELINES:
         report = evaluate(name, scenario, episodes=prof["episodes"], overrides=sc_over)
         cells[name] = [_cells(report.summary, None)]
@@ -158,6 +164,12 @@ def reproduce(
             ours = _fmt([c[key] for c in cells[col]], spec)
             paper = PAPER_TABLE.get(col, {}).get(key)
             row.append(ours + (f" ({spec.format(paper)})" if paper is not None else ""))
+        lines.append(f"| {label} | " + " | ".join(row) + " |")
+    for label, pick in (("Success, worst seed", min), ("Success per seed", None)):
+        row = []
+        for col in columns:
+            vals = [c["success"] for c in cells[col]]
+            row.append(f"{pick(vals):.2%}" if pick else " / ".join(f"{v:.1%}" for v in vals))
         lines.append(f"| {label} | " + " | ".join(row) + " |")
     table = (
         f"Profile '{profile}', scenario '{scenario}', seeds {list(seeds)}, {prof['episodes']} evaluation episodes; "
