@@ -1,10 +1,11 @@
-# Algorithm 2 with DP-supervised pretraining (Section VI-D), made to keep what it is given: expert demonstrations
-# seed the replay buffer, the actor is pretrained by behaviour cloning on whole episodes and the critic by TD on the
-# expert data; then TD3+BC on mixed batches, the BC term and the expert share annealing to 0. The default recipe of
-# `plume-rl train`; it stops on its frame budget.
+# Algorithm 2 with expert-supervised pretraining (Section VI-D), made to keep what it is given: expert
+# demonstrations seed the replay buffer, the actor is pretrained by behaviour cloning on whole episodes and the critic
+# by TD on the expert data; then TD3+BC on mixed batches, the BC term and the expert share annealing to a floor. The
+# default recipe of `plume-rl train`; it stops on its frame budget (~12 minutes on a quiet 2-core machine).
 #
 # Deviations from the paper, each measured in docs/training.md ("Tuning"):
-# - the learner is TD3 (twin Q heads, target-policy smoothing, delayed actor) with a decaying TD3+BC term;
+# - the expert is surge/cast (pretrain.expert=dp for the paper's DP expert: its clone scores far lower);
+# - the learner is TD3 (twin Q heads, target-policy smoothing, delayed actor) with an annealed TD3+BC term;
 # - the critic is an LSTM trunk over the observation with LayerNorm Q heads on (embedding, action), and its
 #   state, like the actor's, is stored with the data (R2D2);
 # - the actor waits optim.actor_delay_frames while the critic learns the clone's own values;
@@ -42,7 +43,7 @@ optim:
 collector:
   frames_per_batch: 1024
   total_frames: 300000
-  time_budget_min: 40        # a safety cap only
+  time_budget_min: 40        # a safety cap only: the frame budget ends the run
 replay:
   capacity: 500000
   slice_len: 32
@@ -50,16 +51,17 @@ exploration:
   kind: plume_epsilon
 pretrain:
   expert: surge-cast
-  episodes: 400              # collected on the fly unless pretrain.demos names a folder from `plume-rl demos`
+  episodes: 1000             # collected on the fly unless pretrain.demos names a folder from `plume-rl demos`
   only_successful: true
   num_envs: 100
   bc_steps: 1500
   critic_steps: 1000
   expert_fraction: 0.5
-  expert_frames: 150000
-  bc_weight: 1.0
+  expert_frames: 300000
+  expert_floor: 0.3          # a BC anchor stays: without it RL drifts below the clone (docs/training.md)
+  bc_weight: 3.0
 eval:
   episodes: 1000
-  every_frames: 25000
+  every_frames: 50000
   interim_episodes: 200
   keep_best: true

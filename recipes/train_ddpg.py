@@ -10,7 +10,6 @@ state they had when the data was collected (R2D2's stored state). The learner is
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from collections import deque
@@ -24,6 +23,7 @@ from torchrl.collectors import Collector
 from plume_rl.policies.registry import resolve_policy
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
 from plume_rl.training.blocks import (
+    BestByValidation,
     ddpg_networks,
     expert_data,
     exploration_module,
@@ -32,7 +32,6 @@ from plume_rl.training.blocks import (
     set_aside_finals,
     stored_keys,
     training_env,
-    validation_success,
 )
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
@@ -174,10 +173,20 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     ckpt = Checkpointer(run_dir)
     logger = MetricLogger(run_dir)
     ids = TrajectoryIds()
-    counters = {"frames": 0, "episodes": 0, "updates": 0, "batches": 0, "pretrained": 0, "best_success": -1.0}
+    counters = {"frames": 0, "episodes": 0, "updates": 0, "batches": 0, "pretrained": 0}
     counters.update(clone_success=-1.0, wall_s=0.0, pretrain_frames=0)
-    best_actor = copy.deepcopy(actor)  # the actor of the best intermediate evaluation (eval.keep_best)
-    modules = {"best_actor": best_actor, "learner": learner, "explore": explore, **learner.optimizers()}
+    keeper = BestByValidation(  # validation episodes: the final test episodes stay unseen
+        actor,
+        history=cfg.env.history,
+        window=cfg.env.window,
+        scenario=cfg.scenario,
+        episodes=cfg.eval.interim_episodes,
+        seed=cfg.eval.validation_seed,
+        num_envs=cfg.eval.num_envs,
+        device=cfg.device,
+        overrides=cfg.env.overrides,
+    )
+    modules = {"keeper": keeper, "learner": learner, "explore": explore, **learner.optimizers()}
     generators = {"env": env.base_env.rng}
     buffers = {"online": rb}
     if resume:
@@ -195,24 +204,6 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         counters["wall_s"] = elapsed_before + time.perf_counter() - start_time
         state = dict(Checkpointer.capture(modules, counters, generators), trajectory_ids=ids.state_dict())
         ckpt.save(state, counters["frames"], replay_buffers=buffers)
-
-    def interim_evaluation() -> float:
-        """The current actor on ``eval.interim_episodes`` validation episodes; keeps the best (keep_best)."""
-        success = validation_success(
-            actor,
-            history=cfg.env.history,
-            window=cfg.env.window,
-            scenario=cfg.scenario,
-            episodes=cfg.eval.interim_episodes,
-            seed=cfg.eval.validation_seed,  # validation episodes: the final test episodes stay unseen
-            num_envs=cfg.eval.num_envs,
-            device=cfg.device,
-            overrides=cfg.env.overrides,
-        )
-        if success >= counters["best_success"]:
-            counters["best_success"] = success
-            best_actor.load_state_dict(actor.state_dict())
-        return success
 
     # ---- Supervised pretraining on the expert data (Section VI-D): BC for the actor, TD for the critic
     # (DAgger rounds: the clone drives, the expert labels, the clone learns the labels; its rollouts seed the replay)
@@ -233,7 +224,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
                     logger.log({"pretrain/loss_bc": loss_bc}, step=step)
                 step += 1
             if r and cfg.eval.interim_episodes and cfg.eval.every_frames:
-                logger.log({"pretrain/dagger_success_rate": interim_evaluation()}, step=r)
+                logger.log({"pretrain/dagger_success_rate": keeper(actor)}, step=r)
         learner.sync_targets()
         refresh_expert()
         for g in learner.opt_critic.param_groups:
@@ -247,7 +238,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         learner.sync_targets()
         counters["pretrained"] = 1
         if cfg.eval.interim_episodes and cfg.eval.every_frames:  # the clone alone: a keep_best candidate too
-            counters["clone_success"] = interim_evaluation()
+            counters["clone_success"] = keeper(actor)
             logger.log({"pretrain/success_rate": counters["clone_success"]}, step=0)
     if expert is not None and expert_rb is None:
         refresh_expert()  # on resume
@@ -305,7 +296,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         if counters["batches"] % cfg.collector.checkpoint_every == 0:
             checkpoint()
         if next_eval and counters["frames"] >= next_eval:
-            logger.log({"eval/validation_success_rate": interim_evaluation()}, step=counters["frames"])
+            logger.log({"eval/validation_success_rate": keeper(actor)}, step=counters["frames"])
             if expert is not None and cfg.recurrent:
                 refresh_expert()
             next_eval += cfg.eval.every_frames
@@ -320,8 +311,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     logger.log({"time/elapsed_s": counters["wall_s"]}, step=counters["frames"])
 
     # ---- Final: the policy file (the last actor, or the best by validation), the evaluation protocol, the curve
-    keep_best = cfg.eval.keep_best and counters["best_success"] >= 0
-    finals = {"policy.pt": best_actor if keep_best else actor}
+    keep_best = cfg.eval.keep_best and keeper.best_success is not None
+    finals = {"policy.pt": keeper.best if keep_best else actor}
     if keep_best:
         finals["policy-last.pt"] = actor
     meta = {"recipe": cfg.name, "seed": seed, "frames": counters["frames"], "episodes": counters["episodes"]}
@@ -336,7 +327,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             "policy.pt": {
                 **meta,
                 "selected": "best validation" if keep_best else "last",
-                "validation_success_rate": counters["best_success"] if keep_best else None,
+                "validation_success_rate": keeper.best_success if keep_best else None,
             },
             "policy-last.pt": {**meta, "selected": "last"},
         },
@@ -363,6 +354,6 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             "stopped_by": stopped_by,
             "pretrain_frames": counters["pretrain_frames"],
             "clone_validation_success": counters["clone_success"] if counters["clone_success"] >= 0 else None,
-            "best_validation_success": counters["best_success"] if counters["best_success"] >= 0 else None,
+            "best_validation_success": keeper.best_success,
         },
     }

@@ -21,7 +21,6 @@ is moved aside to ``policy-step-<N>.pt`` / ``eval-step-<N>/`` (nothing is overwr
 
 from __future__ import annotations
 
-import copy
 import math
 import pathlib
 import time
@@ -33,13 +32,13 @@ from torchrl.modules import set_recurrent_mode
 from plume_rl.models import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
 from plume_rl.training.blocks import (
+    BestByValidation,
     expert_data,
     save_and_evaluate,
     seed_everything,
     set_aside_finals,
     stored_keys,
     training_env,
-    validation_success,
 )
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.config import RecipeConfig
@@ -138,10 +137,20 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     # ---- checkpoint restore ----------------------------------------------------------------------------------
     checkpointer = Checkpointer(run_dir)
     logger = MetricLogger(run_dir, tensorboard=False)
-    best_actor = copy.deepcopy(actor)  # the actor of the best validation evaluation (eval.keep_best)
-    modules = {"actor": actor, "value": value, "optim": optim, "best_actor": best_actor}
+    keeper = BestByValidation(  # validation episodes: the final test episodes stay unseen
+        actor,
+        history=cfg.env.history,
+        window=cfg.env.window,
+        scenario=cfg.scenario,
+        episodes=cfg.eval.interim_episodes,
+        seed=cfg.eval.validation_seed,
+        num_envs=cfg.eval.num_envs,
+        device=cfg.device,
+        overrides=cfg.env.overrides,
+    )
+    modules = {"actor": actor, "value": value, "optim": optim, "keeper": keeper}
     generators = {"env": base_env.rng}
-    counters = {"frames": 0, "episodes": 0, "updates": 0, "elapsed_s": 0.0, "pretrained": 0, "best_success": -1.0}
+    counters = {"frames": 0, "episodes": 0, "updates": 0, "elapsed_s": 0.0, "pretrained": 0}
     if resume:
         state = checkpointer.load_last()
         if state is None:
@@ -151,24 +160,6 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         set_aside_finals(run_dir, int(counters["frames"]))  # an earlier finish: kept, never overwritten
     frames, episodes, updates = int(counters["frames"]), int(counters["episodes"]), int(counters["updates"])
     elapsed = float(counters["elapsed_s"])
-
-    def interim_evaluation() -> float:
-        """The actor on ``eval.interim_episodes`` validation episodes; keeps the best (``eval.keep_best``)."""
-        success = validation_success(
-            actor,
-            history=cfg.env.history,
-            window=cfg.env.window,
-            scenario=cfg.scenario,
-            episodes=cfg.eval.interim_episodes,
-            seed=cfg.eval.validation_seed,
-            num_envs=cfg.eval.num_envs,
-            device=cfg.device,
-            overrides=cfg.env.overrides,
-        )
-        if success >= counters["best_success"]:
-            counters["best_success"] = success
-            best_actor.load_state_dict(actor.state_dict())
-        return success
 
     # ---- supervised start: the same demonstrations and BC block as the DDPG recipes clone the actor -----------
     p = cfg.pretrain
@@ -195,7 +186,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
                 logger.log({"pretrain/loss_bc": loss_bc}, step=i)
         counters["pretrained"] = 1
         if cfg.eval.every_frames:  # the clone alone: a keep_best candidate too
-            logger.log({"pretrain/success_rate": interim_evaluation()}, step=0)
+            logger.log({"pretrain/success_rate": keeper(actor)}, step=0)
 
     # ---- collector: the env already carries InitTracker and the primers --------------------------------------
     collector = Collector(
@@ -271,7 +262,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         pbar.update(n, episodes=len(records), success_rate=None if math.isnan(success) else success)
         t_batch = now
         if next_eval and frames >= next_eval:
-            logger.log({"eval/validation_success_rate": interim_evaluation()}, step=frames)
+            logger.log({"eval/validation_success_rate": keeper(actor)}, step=frames)
             next_eval += cfg.eval.every_frames
 
         # checkpoint (atomic; 'last' points at it only once complete)
@@ -289,8 +280,8 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     pbar.close()
 
     # ---- final policy (the last actor, or the best by validation), evaluation, learning curve -------------------
-    keep_best = cfg.eval.keep_best and counters["best_success"] >= 0
-    finals = {"policy.pt": best_actor if keep_best else actor}
+    keep_best = cfg.eval.keep_best and keeper.best_success is not None
+    finals = {"policy.pt": keeper.best if keep_best else actor}
     if keep_best:
         finals["policy-last.pt"] = actor
     meta = {"recipe": cfg.name, "algorithm": cfg.algorithm, "seed": seed, "frames": frames, "episodes": episodes}
@@ -329,6 +320,6 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             "wall_s": elapsed + time.perf_counter() - start_time,
             "frames_per_s": (frames - frames_at_start) / loop_s if loop_s > 0 and frames > frames_at_start else None,
             "stopped_by": stopped_by,
-            "best_validation_success": counters["best_success"] if counters["best_success"] >= 0 else None,
+            "best_validation_success": keeper.best_success,
         },
     }

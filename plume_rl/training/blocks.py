@@ -6,6 +6,7 @@ too. The recipe scripts (``recipes/train_ddpg.py``, ``recipes/train_ppo.py``) ar
 
 from __future__ import annotations
 
+import copy
 import os
 import random
 from collections.abc import Mapping
@@ -28,6 +29,7 @@ from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.transforms import standard_transforms
 
 __all__ = [
+    "BestByValidation",
     "ddpg_networks",
     "set_aside_finals",
     "stored_keys",
@@ -243,6 +245,36 @@ def validation_success(
         spec, scenario, episodes=episodes, seed=seed, num_envs=num_envs, device=device, overrides=dict(overrides or {})
     )
     return float(report.summary["success_rate"])
+
+
+class BestByValidation(torch.nn.Module):
+    """Scores an actor on validation episodes and keeps a copy of the best one so far (``eval.keep_best``).
+
+    Ties go to the later actor. It is a module: its ``state_dict`` (the best actor and its score) goes into the
+    checkpoint. The keyword arguments are those of :func:`validation_success`.
+
+    Attributes:
+        best: The best actor so far (a copy, never trained).
+    """
+
+    def __init__(self, actor: torch.nn.Module, **validation: Any) -> None:
+        super().__init__()
+        self.best = copy.deepcopy(actor).requires_grad_(False)
+        self.register_buffer("score", torch.tensor(-1.0))
+        self._validation = validation
+
+    @property
+    def best_success(self) -> float | None:
+        """The best validation success so far, ``None`` before the first evaluation."""
+        return float(self.score) if float(self.score) >= 0 else None
+
+    def forward(self, actor: torch.nn.Module) -> float:
+        """The success rate of ``actor`` on the validation episodes; keeps ``actor`` if it is the best so far."""
+        success = validation_success(actor, **self._validation)
+        if success >= float(self.score):
+            self.score.fill_(success)
+            self.best.load_state_dict(actor.state_dict())
+        return success
 
 
 def set_aside_finals(run_dir: Path, frames: int) -> None:
