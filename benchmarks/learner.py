@@ -22,6 +22,7 @@ Quote medians; the machine has 2 cores and is shared (say when another job ran b
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import tempfile
 import time
@@ -85,7 +86,7 @@ def _reference_update(cfg, env, batch_flat) -> callable:
 
 def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> dict:
     cfg = load_recipe(recipe)
-    m, o, x = cfg.model, cfg.optim, cfg.exploration
+    o, x = cfg.optim, cfg.exploration
     env = training_env(
         cfg.scenario,
         cfg.env.num_envs,
@@ -94,18 +95,7 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> 
         window=cfg.env.window,
         overrides=cfg.env.training_overrides(),
     )
-    actor, critic, _, _ = ddpg_networks(
-        env,
-        recurrent=cfg.recurrent,
-        hidden=m.hidden,
-        lstm_hidden=m.lstm_hidden,
-        actor_layers=m.actor_layers,
-        critic_layers=m.critic_layers,
-        critic_hidden=m.critic_hidden,
-        num_q=m.num_q,
-        layer_norm=m.layer_norm,
-        frame=m.frame,
-    )
+    actor, critic, _, _ = ddpg_networks(env, recurrent=cfg.recurrent, **dataclasses.asdict(cfg.model))
     explore = exploration_module(
         x.kind, env.action_spec_unbatched, sigma_init=x.sigma_init, sigma_end=x.sigma_end, annealing_frames=1000
     )

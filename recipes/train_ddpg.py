@@ -10,6 +10,7 @@ state they had when the data was collected (R2D2's stored state). The learner is
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -65,20 +66,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     sc = env.scenario
 
     # ---- Networks: LSTM actor (the paper's two layers + head) or MLP actor; twin Q heads on an LSTM trunk or not
-    m = cfg.model
-    actor, critic, builder, actor_kwargs = ddpg_networks(
-        env,
-        recurrent=cfg.recurrent,
-        hidden=m.hidden,
-        lstm_hidden=m.lstm_hidden,
-        actor_layers=m.actor_layers,
-        critic_layers=m.critic_layers,
-        critic_hidden=m.critic_hidden,
-        num_q=m.num_q,
-        layer_norm=m.layer_norm,
-        frame=m.frame,
-        device=cfg.device,
-    )
+    model = dataclasses.asdict(cfg.model)  # plain values: the factory never sees the config object
+    actor, critic, builder, actor_kwargs = ddpg_networks(env, recurrent=cfg.recurrent, device=cfg.device, **model)
 
     # ---- Exploration: the paper's modified epsilon-greedy (no noise in the plume), Gaussian or OU
     x = cfg.exploration
