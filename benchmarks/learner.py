@@ -114,7 +114,7 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> 
     )
     seq = cfg.replay.slice_len if cfg.recurrent else None
     rb = make_replay_buffer(collect_frames + 1, None, slice_len=seq, pad=True)
-    keys, ids = stored_keys(env), TrajectoryIds()
+    keys, ids = stored_keys(env, actor, critic), TrajectoryIds()
     collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=collect_frames)
     t0, n = time.perf_counter(), 0
     for data in collector:

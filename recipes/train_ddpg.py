@@ -108,7 +108,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     seq = cfg.replay.slice_len if cfg.recurrent else None  # slices of seq steps, or transitions
     n_batch = o.batch_size
     rb = make_replay_buffer(cfg.replay.capacity, None, slice_len=seq, pad=True)
-    keys = stored_keys(env) + ([EXPERT_ACTION_KEY] if labeller else [])
+    keys = stored_keys(env, actor, critic) + ([EXPERT_ACTION_KEY] if labeller else [])
     expert = expert_rb = None
     if p.enabled:
         expert = expert_data(

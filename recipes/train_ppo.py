@@ -166,7 +166,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     if p.enabled and not counters["pretrained"]:
         demos = expert_data(
             env,
-            stored_keys(env),
+            stored_keys(env, actor),
             demos=cfg.demos_path(),
             collect_to=run_dir / "demos",
             expert=p.expert,

@@ -206,11 +206,15 @@ def expert_data(
     return out
 
 
-def stored_keys(env: EnvBase) -> list:
-    """The entries a recipe stores for training: observations (no ground truth), action, flags and their next values.
+def stored_keys(env: EnvBase, *readers: torch.nn.Module) -> list:
+    """The entries a recipe stores for training: observations, action, flags and their next values.
 
-    Recurrent states written by primers are observations too, so they are stored with the data.
+    Recurrent states written by primers are observations too, so they are stored with the data. With ``readers``
+    (the networks that train on the data), only the observations some TensorDict module inside them reads are kept:
+    the replay buffer, its samples and its checkpoints then hold what the learner needs and nothing else.
     """
+    from tensordict.nn import TensorDictModuleBase
+
     from plume_rl.training.replay import TRAJ_KEY
 
     obs = [
@@ -218,6 +222,9 @@ def stored_keys(env: EnvBase) -> list:
         for k in env.observation_spec.keys(True, True)
         if k != "outcome" and not (isinstance(k, tuple) and k[0] == "truth")
     ]
+    if readers:
+        read = {k for r in readers for m in r.modules() if isinstance(m, TensorDictModuleBase) for k in m.in_keys}
+        obs = [k for k in obs if k in read]
     nxt = [("next", k) if isinstance(k, str) else ("next", *k) for k in obs]
     flags = [("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated")]
     return [*obs, "action", *nxt, *flags, TRAJ_KEY]
