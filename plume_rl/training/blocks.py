@@ -273,7 +273,8 @@ class BestByValidation(torch.nn.Module):
     @property
     def best_success(self) -> float | None:
         """The best validation success so far, ``None`` before the first evaluation."""
-        return float(self.score) if float(self.score) >= 0 else None
+        score = round(float(self.score), 6)  # a float32 buffer: 0.97 reads back as 0.9700000286
+        return score if score >= 0 else None
 
     def forward(self, actor: torch.nn.Module) -> float:
         """The success rate of ``actor`` on the validation episodes; keeps ``actor`` if it is the best so far."""
