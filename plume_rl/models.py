@@ -38,6 +38,7 @@ import math
 from collections.abc import Sequence
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import (
     AddStateIndependentNormalScale,
     NormalParamExtractor,
@@ -493,21 +494,23 @@ class QCritic(nn.Module):
         embed_keys: The entries the heads read besides the action.
     """
 
-    def __init__(self, trunk: TensorDictModuleBase | None, heads: Sequence[TensorDictModuleBase], embed_keys) -> None:
+    def __init__(
+        self, trunk: TensorDictModuleBase | None, heads: Sequence[TensorDictModuleBase], embed_keys: Sequence[NestedKey]
+    ) -> None:
         super().__init__()
         self.trunk = trunk
         self.heads = nn.ModuleList(heads)
         self.embed_keys = list(embed_keys)
 
-    def embed(self, tensordict):
+    def embed(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Runs the trunk (if any) on ``tensordict``, in place; returns it."""
         return tensordict if self.trunk is None else self.trunk(tensordict)
 
-    def q(self, tensordict) -> list[torch.Tensor]:
+    def q(self, tensordict: TensorDictBase) -> list[torch.Tensor]:
         """Every head's Q ``(*B, 1)`` at the ``action`` in ``tensordict`` (the embedding must be there already)."""
         return [head(tensordict).get(("q", str(j))) for j, head in enumerate(self.heads)]
 
-    def forward(self, tensordict):
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Embedding, then every head; writes ``state_action_value`` (the first head's Q) too."""
         qs = self.q(self.embed(tensordict))
         tensordict.set("state_action_value", qs[0])

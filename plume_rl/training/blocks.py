@@ -16,6 +16,9 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.data import TensorSpec
 from torchrl.envs import EnvBase
 
 from plume_rl.demos import collect_demonstrations, read_demonstrations
@@ -117,13 +120,13 @@ def ddpg_networks(
 
 def exploration_module(
     kind: str,
-    action_spec,
+    action_spec: TensorSpec,
     *,
     sigma_init: float,
     sigma_end: float,
     annealing_frames: int,
     calm_after: float = 5.0,
-):
+) -> TensorDictModuleBase:
     """The exploration noise of a deterministic actor: ``plume_epsilon`` (the paper's), ``gaussian`` or ``ou``.
 
     Every kind anneals over ``annealing_frames`` frames through its ``step(frames)``.
@@ -147,7 +150,7 @@ def exploration_module(
 
 def expert_data(
     env: EnvBase,
-    keys: list,
+    keys: list[NestedKey],
     *,
     demos: Path | None,
     collect_to: Path,
@@ -206,15 +209,13 @@ def expert_data(
     return out
 
 
-def stored_keys(env: EnvBase, *readers: torch.nn.Module) -> list:
+def stored_keys(env: EnvBase, *readers: torch.nn.Module) -> list[NestedKey]:
     """The entries a recipe stores for training: observations, action, flags and their next values.
 
     Recurrent states written by primers are observations too, so they are stored with the data. With ``readers``
     (the networks that train on the data), only the observations some TensorDict module inside them reads are kept:
     the replay buffer, its samples and its checkpoints then hold what the learner needs and nothing else.
     """
-    from tensordict.nn import TensorDictModuleBase
-
     from plume_rl.training.replay import TRAJ_KEY
 
     obs = [

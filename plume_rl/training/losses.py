@@ -52,7 +52,7 @@ def masked_bc_loss(
     *,
     recurrent: bool,
     target_key: str = "action",
-    mask_key=("collector", "mask"),
+    mask_key: tuple[str, str] = ("collector", "mask"),
 ) -> torch.Tensor:
     """The mean circular distance between the actor's heading and a stored one, over the real steps.
 

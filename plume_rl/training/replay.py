@@ -118,7 +118,7 @@ def episode_bounds(ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 @torch.no_grad()
-def recompute_states(data: TensorDictBase, *modules, traj_key=TRAJ_KEY) -> TensorDictBase:
+def recompute_states(data: TensorDictBase, *modules: torch.nn.Module, traj_key: str = TRAJ_KEY) -> TensorDictBase:
     """Rewrites the recurrent states stored in ``data`` as ``modules`` would have carried them, step by step.
 
     Demonstrations come without the learner's recurrent states (the expert has none); slices that start inside an
@@ -160,7 +160,7 @@ def recompute_states(data: TensorDictBase, *modules, traj_key=TRAJ_KEY) -> Tenso
     return data
 
 
-def pad_episodes(data: TensorDictBase, traj_key=TRAJ_KEY) -> TensorDictBase:
+def pad_episodes(data: TensorDictBase, traj_key: str = TRAJ_KEY) -> TensorDictBase:
     """The episodes of flat, episode-contiguous ``data`` ``[N]`` as one padded ``[E, T_max]`` TensorDict.
 
     Padding repeats each episode's last step; :data:`MASK_KEY` marks the real steps. Index the first dimension to
