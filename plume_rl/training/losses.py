@@ -14,12 +14,17 @@ from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import BCLoss, ClipPPOLoss, DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.objectives.value import GAE
 
-__all__ = ["circular_bc_loss", "circular_distance", "ddpg_loss", "masked_bc_loss", "ppo_loss"]
+__all__ = ["circular_bc_loss", "circular_distance", "ddpg_loss", "masked_bc_loss", "masked_mean", "ppo_loss"]
 
 
 def circular_distance(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """``1 - cos(pred - target)`` per element: 0 for equal headings, 2 for opposite ones, smooth across ±π."""
     return 1.0 - torch.cos(pred - target)
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The mean of ``x`` over the entries where ``mask`` (broadcast like ``x``, 0/1) is set; 0 if none is."""
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
 
 
 def ddpg_loss(
@@ -76,8 +81,7 @@ def masked_bc_loss(
     mask = batch.get(mask_key, None)
     if mask is None:
         return dist.mean()
-    mask = mask.reshape(dist.shape).to(dist.dtype)
-    return (dist * mask).sum() / mask.sum().clamp_min(1.0)
+    return masked_mean(dist, mask.reshape(dist.shape).to(dist.dtype))
 
 
 def ppo_loss(

@@ -28,7 +28,6 @@ ids) against their stored action.
 from __future__ import annotations
 
 import copy
-import math
 
 import torch
 from tensordict import TensorDictBase
@@ -36,16 +35,13 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.modules import set_recurrent_mode
 
+from plume_rl.exploration import wrap_heading
 from plume_rl.models import ACTION_KEY, QCritic
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
-from plume_rl.training.losses import circular_distance
+from plume_rl.training.losses import circular_distance, masked_mean
 from plume_rl.training.replay import MASK_KEY, TRAJ_KEY
 
 __all__ = ["TD3Learner"]
-
-
-def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    return (x * mask).sum() / mask.sum().clamp_min(1.0)
 
 
 class TD3Learner(nn.Module):
@@ -131,7 +127,7 @@ class TD3Learner(nn.Module):
         if self.policy_noise > 0:
             a = nxt.get(ACTION_KEY)
             eps = (torch.randn_like(a) * self.policy_noise).clamp(-self.noise_clip, self.noise_clip)
-            nxt.set(ACTION_KEY, torch.remainder(a + eps + math.pi, 2 * math.pi) - math.pi)
+            nxt.set(ACTION_KEY, wrap_heading(a + eps))
         q_next = torch.stack(self.target_critic.q(nxt)).min(0).values
         reward = batch.get(("next", "reward"))
         terminated = batch.get(("next", "terminated")).to(reward.dtype)
@@ -143,7 +139,7 @@ class TD3Learner(nn.Module):
         cur = batch.copy()
         with set_recurrent_mode(self.recurrent):
             self.critic.embed(cur)
-        losses = [_masked_mean(nn.functional.smooth_l1_loss(q, y, reduction="none"), mask) for q in self.critic.q(cur)]
+        losses = [masked_mean(nn.functional.smooth_l1_loss(q, y, reduction="none"), mask) for q in self.critic.q(cur)]
         return torch.stack(losses).sum(), cur
 
     def actor_loss(
@@ -162,17 +158,17 @@ class TD3Learner(nn.Module):
         with set_recurrent_mode(self.recurrent):
             self.actor(td)
         q = self.critic.heads[0](td).get(("q", "0"))
-        q_mean = _masked_mean(q, mask)
+        q_mean = masked_mean(q, mask)
         info = {"q": float(q_mean.detach())}
-        q_term = -q_mean / _masked_mean(q.detach().abs(), mask).clamp_min(1e-3)
+        q_term = -q_mean / masked_mean(q.detach().abs(), mask).clamp_min(1e-3)
         if bc_weight <= 0:
             return q_term, info
         labels = td.get(EXPERT_ACTION_KEY, None)
         if labels is None:  # only the demonstrations' rows, against their own actions
             rows = (td.get(TRAJ_KEY) < 0).unsqueeze(-1).to(mask.dtype) * mask
-            bc = _masked_mean(circular_distance(td.get(ACTION_KEY), data_action), rows)
+            bc = masked_mean(circular_distance(td.get(ACTION_KEY), data_action), rows)
         else:
-            bc = _masked_mean(circular_distance(td.get(ACTION_KEY), labels), mask)
+            bc = masked_mean(circular_distance(td.get(ACTION_KEY), labels), mask)
         info["loss_bc"] = float(bc.detach())
         return q_term + bc_weight * bc, info
 
