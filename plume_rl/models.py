@@ -20,8 +20,10 @@ starts make this right, so keep the stored states in replay data).
 ``frame="upflow"`` makes it the heading *relative to the upflow direction* measured at the vehicle,
 ``action = wrap(atan2(-u_y, -u_x) + π · tanh(·))`` (read from the raw ``flow`` entry), so that a zero pre-activation
 steers upflow and casting is ±π/2; the critic then reads the action as ``(cos, sin)`` of that relative heading, which
-is continuous across ±π. The action written is always the absolute heading the env expects, so the policy file,
-the evaluation and the expert data are the same in both frames.
+is continuous across ±π. The stochastic actors (PPO) take the frame too: their Gaussian's mean is
+``atan2(-u_y, -u_x) + π · tanh(·)``, with a ``normal`` distribution (:func:`mlp_gaussian_actor`). The action
+written is always the absolute heading the env expects, so the policy file, the evaluation and the expert data are
+the same in both frames.
 
 Typical use::
 
@@ -134,6 +136,16 @@ class _UpflowHeading(nn.Module):
         return torch.atan2(torch.sin(heading), torch.cos(heading))
 
 
+class _UpflowLoc(nn.Module):
+    """``atan2(-u_y, -u_x) + π · tanh(raw)``: the mean heading of a Gaussian actor in the upflow frame (rad).
+
+    Not wrapped: the Gaussian around it is not periodic, and the env wraps the heading it is given.
+    """
+
+    def forward(self, flow: torch.Tensor, raw: torch.Tensor) -> torch.Tensor:
+        return torch.atan2(-flow[..., 1:2], -flow[..., 0:1]) + math.pi * torch.tanh(raw)
+
+
 class _RelativeActionFeatures(nn.Module):
     """``(cos, sin)`` of the heading relative to the upflow direction: the critic's view of the action."""
 
@@ -177,9 +189,23 @@ def _lstm(
 
 
 def _probabilistic(
-    module: TensorDictModuleBase, *, distribution: str, in_keys: list[NestedKey] | None = None
+    module: TensorDictModuleBase, *, distribution: str | None, frame: str = "absolute"
 ) -> ProbabilisticActor:
-    """Wraps a module writing ``loc`` / ``scale`` in a ``ProbabilisticActor`` (``action``, ``action_log_prob``)."""
+    """Wraps a module writing ``loc`` / ``scale`` in a ``ProbabilisticActor`` (``action``, ``action_log_prob``).
+
+    In the upflow frame the module's ``loc`` is a pre-activation, and ``loc`` becomes the upflow direction plus
+    ``π · tanh`` of it (:class:`_UpflowLoc`); the distribution is then a ``normal`` one (a ``TanhNormal`` has fixed
+    bounds, which a mean that moves with the flow would cross).
+    """
+    _check_frame(frame)
+    if distribution is None:
+        distribution = "tanh_normal" if frame == "absolute" else "normal"
+    if frame == "upflow":
+        if distribution != "normal":
+            raise ValueError(f"the upflow frame needs distribution='normal', got {distribution!r}")
+        module = TensorDictSequential(
+            module, TensorDictModule(_UpflowLoc(), in_keys=[FLOW_KEY, "loc"], out_keys=["loc"])
+        )
     if distribution == "tanh_normal":
         dist_cls, dist_kwargs = TanhNormal, {"low": HEADING_LOW, "high": HEADING_HIGH, "tanh_loc": False}
     elif distribution == "normal":
@@ -188,7 +214,7 @@ def _probabilistic(
         raise ValueError(f"distribution must be 'tanh_normal' or 'normal', got {distribution!r}")
     return ProbabilisticActor(
         module,
-        in_keys=in_keys or ["loc", "scale"],
+        in_keys=["loc", "scale"],
         out_keys=[ACTION_KEY],
         distribution_class=dist_cls,
         distribution_kwargs=dist_kwargs,
@@ -292,9 +318,10 @@ def mlp_gaussian_actor(
     in_key: Keys = "observation",
     hidden: Sequence[int] = (256, 256),
     activation: type[nn.Module] = nn.Tanh,
-    distribution: str = "tanh_normal",
+    distribution: str | None = None,
     scale_init: float = 1.0,
     state_dependent_scale: bool = False,
+    frame: str = "absolute",
 ) -> ProbabilisticActor:
     """A stochastic MLP actor (PPO).
 
@@ -304,9 +331,12 @@ def mlp_gaussian_actor(
         hidden: Hidden layer widths.
         activation: Hidden activation class.
         distribution: ``"tanh_normal"`` (a ``TanhNormal`` scaled to ``[-π, π]``) or ``"normal"`` (an unbounded
-            ``IndependentNormal``; the env wraps the heading).
-        scale_init: Initial standard deviation (of the pre-tanh Gaussian for ``tanh_normal``).
+            ``IndependentNormal``; the env wraps the heading); ``None``: ``tanh_normal`` in the absolute frame,
+            ``normal`` in the upflow frame (which needs it).
+        scale_init: Initial standard deviation (rad; of the pre-tanh Gaussian for ``tanh_normal``).
         state_dependent_scale: Predict the scale from the input instead of learning one free parameter.
+        frame: ``"absolute"`` (the distribution is over the heading) or ``"upflow"`` (its mean is the measured
+            upflow direction plus ``π · tanh(·)``; reads ``flow`` too). See the module docstring.
 
     Returns:
         A ``ProbabilisticActor`` writing ``loc``, ``scale``, ``action`` ``(*B, 1)`` and ``action_log_prob``. Under
@@ -314,7 +344,7 @@ def mlp_gaussian_actor(
     """
     head = _gaussian_head(obs_dim, hidden, activation, scale_init, state_dependent_scale)
     module = TensorDictModule(head, in_keys=_keys(in_key), out_keys=["loc", "scale"])
-    return _probabilistic(module, distribution=distribution)
+    return _probabilistic(module, distribution=distribution, frame=frame)
 
 
 # --------------------------------------------------------------------------------------------------------- LSTMs
@@ -441,10 +471,11 @@ def lstm_gaussian_actor(
     num_layers: int = 1,
     head: Sequence[int] = (64,),
     activation: type[nn.Module] = nn.Tanh,
-    distribution: str = "tanh_normal",
+    distribution: str | None = None,
     scale_init: float = 1.0,
     state_dependent_scale: bool = False,
     rec_key: str = "actor_rec",
+    frame: str = "absolute",
 ) -> ProbabilisticActor:
     """A stochastic recurrent actor (recurrent PPO).
 
@@ -455,10 +486,11 @@ def lstm_gaussian_actor(
         num_layers: Stacked LSTM layers.
         head: Hidden widths of the MLP after the LSTM.
         activation: Activation of the head.
-        distribution: ``"tanh_normal"`` or ``"normal"`` (see :func:`mlp_gaussian_actor`).
-        scale_init: Initial standard deviation.
+        distribution: ``"tanh_normal"``, ``"normal"`` or ``None`` (see :func:`mlp_gaussian_actor`).
+        scale_init: Initial standard deviation (rad).
         state_dependent_scale: Predict the scale from the LSTM output instead of learning one free parameter.
         rec_key: Where the recurrent state lives.
+        frame: ``"absolute"`` or ``"upflow"`` (see :func:`mlp_gaussian_actor`).
 
     Returns:
         A ``ProbabilisticActor`` writing ``loc``, ``scale``, ``action``, ``action_log_prob`` and
@@ -473,7 +505,7 @@ def lstm_gaussian_actor(
             out_keys=["loc", "scale"],
         ),
     )
-    return _probabilistic(module, distribution=distribution)
+    return _probabilistic(module, distribution=distribution, frame=frame)
 
 
 # ------------------------------------------------------------------------------------------ critics of TD3Learner

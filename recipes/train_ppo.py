@@ -91,6 +91,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             "hidden_size": cfg.model.lstm_hidden,
             "num_layers": cfg.model.actor_layers,
             "head": list(cfg.model.hidden),
+            "frame": cfg.model.frame,
         }
         actor = lstm_gaussian_actor(**actor_kwargs)
         value = lstm_value(
@@ -106,7 +107,12 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         in_key = ["observation", "history"] if cfg.env.history > 0 else "observation"
         obs_dim = input_dim(env, in_key)
         builder = "plume_rl.models:mlp_gaussian_actor"
-        actor_kwargs = {"obs_dim": obs_dim, "in_key": in_key, "hidden": list(cfg.model.hidden)}
+        actor_kwargs = {
+            "obs_dim": obs_dim,
+            "in_key": in_key,
+            "hidden": list(cfg.model.hidden),
+            "frame": cfg.model.frame,
+        }
         actor = mlp_gaussian_actor(**actor_kwargs)
         value = mlp_value(obs_dim, in_key=in_key, hidden=list(cfg.model.hidden))
     actor, value = actor.to(device), value.to(device)

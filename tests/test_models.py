@@ -190,6 +190,32 @@ def test_upflow_frame_actor_steers_relative_to_the_measured_upflow(recurrent):
     assert in_heading_range(heading)
 
 
+@pytest.mark.parametrize("recurrent", [False, True])
+def test_upflow_frame_gaussian_actor_centres_on_the_measured_upflow(recurrent):
+    if recurrent:
+        actor = lstm_gaussian_actor(OBS, hidden_size=8, head=(8,), frame="upflow", scale_init=0.1)
+        env = _recurrent_env(actor)
+    else:
+        actor, env = mlp_gaussian_actor(OBS, hidden=(8,), frame="upflow", scale_init=0.1), make()
+    _zero_output_layer(actor)  # loc pre-activation 0: mean heading = upflow
+    td = env.reset()[:3]
+    td["flow"] = torch.tensor([[-1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = actor(td.clone())
+    # upflow is 0 (flow along -x), pi (flow along +x) and -pi/2 (flow along +y)
+    expected = torch.tensor([0.0, math.pi, -math.pi / 2])
+    assert wrap_heading(out["action"].squeeze(-1) - expected).abs().max() < 1e-5
+    # sampled: the log-probability is that of a Normal around the upflow mean, whatever the flow's direction
+    with torch.no_grad():
+        out = actor(td.clone())
+    loc, scale = out["loc"].squeeze(-1), out["scale"].squeeze(-1)
+    assert wrap_heading(loc - expected).abs().max() < 1e-5
+    ref = torch.distributions.Normal(loc, scale).log_prob(out["action"].squeeze(-1))
+    torch.testing.assert_close(out["action_log_prob"], ref)
+    with pytest.raises(ValueError, match="normal"):
+        mlp_gaussian_actor(OBS, frame="upflow", distribution="tanh_normal")
+
+
 def test_upflow_frame_critic_sees_the_relative_heading():
     critic = mlp_critic(OBS, frame="upflow")
     flow = torch.tensor([[1.0, 0.0], [0.0, -2.0]])
