@@ -417,10 +417,6 @@ class RecipeConfig:
             raise ValueError(
                 f"optim.batch_size ({self.optim.batch_size}) is larger than replay.capacity ({self.replay.capacity})"
             )
-        if self.algorithm in ("ppo", "lstm_ppo") and self.model.frame != "absolute":
-            raise ValueError(
-                f"model.frame: {self.model.frame!r} is for the DDPG recipes; PPO acts in the absolute frame"
-            )
 
     @property
     def recurrent(self) -> bool:
