@@ -360,7 +360,8 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
         "--profile",
         default="quick",
         choices=sorted(PROFILES),
-        help="budget (quick: 4 x 6 min of training per seed, plus evaluation)",
+        help="budget (quick: 100k frames per recipe and seed, 200 test episodes; full: each recipe's own frame "
+        "budget, 1,000 test episodes)",
     )
     rp.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (mean ± std over them)")
     rp.add_argument("--scenario", default="paper")

@@ -29,4 +29,6 @@ exploration:
   annealing_frames: 200000
 eval:
   episodes: 1000
-  every_frames: 50000
+  every_frames: 25000
+  interim_episodes: 200
+  keep_best: true            # DDPG oscillates (95 % -> 0 % -> 95 % validation success): keep the best actor
