@@ -64,10 +64,12 @@ def test_training_rewards_merge_into_the_training_env_only():
     assert load_recipe("lstm_ddpg").env.training_overrides() == {}
 
 
-def test_the_upflow_frame_is_only_for_ddpg():
-    assert load_recipe("ddpg", ["model.frame=upflow"]).model.frame == "upflow"
+def test_every_algorithm_takes_the_action_frame_and_a_bad_one_is_named():
+    for recipe in ("ddpg", "lstm_ddpg", "ppo", "lstm_ppo"):
+        assert load_recipe(recipe, ["model.frame=upflow"]).model.frame == "upflow"
+        assert load_recipe(recipe, ["model.frame=absolute"]).model.frame == "absolute"
     with pytest.raises(ConfigError, match="model.frame"):
-        load_recipe("ppo", ["model.frame=upflow"])
+        load_recipe("ppo", ["model.frame=downflow"])
 
 
 def test_missing_files_are_errors(tmp_path):
