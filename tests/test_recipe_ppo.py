@@ -131,7 +131,7 @@ def test_time_cap_stops_training_and_says_so(train_ppo, tmp_path):
 @pytest.mark.parametrize("recipe", ["ppo", "lstm_ppo"])
 def test_ppo_starts_from_a_cloned_actor(train_ppo, tmp_path, recipe):
     extra = ["env.history=0"] if recipe == "ppo" else ["model.lstm_hidden=16", "model.hidden=[16]"]
-    extra += ["pretrain.episodes=6", "pretrain.expert=surge-cast", "pretrain.bc_steps=150", "pretrain.num_envs=6"]
+    extra += ["pretrain.episodes=6", "pretrain.expert=surge-cast", "pretrain.bc_steps=150", "pretrain.num_envs=8"]
     extra += ["optim.actor_delay_frames=128", "eval.every_frames=128", "eval.interim_episodes=4", "eval.keep_best=true"]
     extra += ["model.frame=upflow"]  # the BC block clones the upflow-frame Gaussian actor as well
     run_dir, summary = _run(train_ppo, tmp_path, recipe, extra)

@@ -118,3 +118,7 @@ def test_shared_plumes_are_for_the_training_env_only():
     assert cfg.env.training_overrides() == {"vehicles_per_plume": 4} and cfg.env.overrides == {}
     with pytest.raises(ConfigError, match="multiple of vehicles_per_plume"):
         load_recipe("lstm_ddpg", ["env.num_envs=6", "env.vehicles_per_plume=4"])
+    # the demonstrations are collected in the training env: its batch must split into plumes too
+    with pytest.raises(ConfigError, match=r"pretrain.num_envs \(6\) must be a multiple of env.vehicles_per_plume"):
+        load_recipe("ppo", ["pretrain.episodes=6", "pretrain.num_envs=6"])
+    assert load_recipe("ppo", ["pretrain.episodes=6", "pretrain.num_envs=8"]).pretrain.num_envs == 8

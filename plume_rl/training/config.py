@@ -413,6 +413,12 @@ class RecipeConfig:
             raise ValueError(f"name must be a non-empty file name, got {self.name!r}")
         if not 0 <= self.seed < 1 << 40:
             raise ValueError(f"seed must be in [0, 2**40) (evaluation seeds lie above), got {self.seed}")
+        k = self.env.vehicles_per_plume
+        if self.pretrain.demos is None and self.pretrain.episodes > 0 and self.pretrain.num_envs % k:
+            raise ValueError(
+                f"pretrain.num_envs ({self.pretrain.num_envs}) must be a multiple of env.vehicles_per_plume ({k}): "
+                "the demonstrations are collected in the training env"
+            )
         if self.algorithm in ("ddpg", "lstm_ddpg") and self.optim.batch_size > self.replay.capacity:
             raise ValueError(
                 f"optim.batch_size ({self.optim.batch_size}) is larger than replay.capacity ({self.replay.capacity})"
