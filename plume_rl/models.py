@@ -127,12 +127,16 @@ def _check_frame(frame: str) -> None:
         raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
 
 
+def _upflow(flow: torch.Tensor) -> torch.Tensor:
+    """The upflow direction ``atan2(-u_y, -u_x)`` (rad), shape ``(*B, 1)``, of flow readings ``(*B, 2)`` (m/s)."""
+    return torch.atan2(-flow[..., 1:2], -flow[..., 0:1])
+
+
 class _UpflowHeading(nn.Module):
     """``wrap(atan2(-u_y, -u_x) + relative)``: a heading relative to the upflow direction, made absolute (rad)."""
 
     def forward(self, flow: torch.Tensor, relative: torch.Tensor) -> torch.Tensor:
-        upflow = torch.atan2(-flow[..., 1:2], -flow[..., 0:1])
-        heading = upflow + relative
+        heading = _upflow(flow) + relative
         return torch.atan2(torch.sin(heading), torch.cos(heading))
 
 
@@ -143,14 +147,14 @@ class _UpflowLoc(nn.Module):
     """
 
     def forward(self, flow: torch.Tensor, raw: torch.Tensor) -> torch.Tensor:
-        return torch.atan2(-flow[..., 1:2], -flow[..., 0:1]) + math.pi * torch.tanh(raw)
+        return _upflow(flow) + math.pi * torch.tanh(raw)
 
 
 class _RelativeActionFeatures(nn.Module):
     """``(cos, sin)`` of the heading relative to the upflow direction: the critic's view of the action."""
 
     def forward(self, flow: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        relative = action - torch.atan2(-flow[..., 1:2], -flow[..., 0:1])
+        relative = action - _upflow(flow)
         return torch.cat([torch.cos(relative), torch.sin(relative)], dim=-1)
 
 
