@@ -5,6 +5,8 @@
 #
 # Deviations from the paper, each measured in docs/training.md ("Tuning"):
 # - the expert is surge/cast (pretrain.expert=dp for the paper's DP expert: its clone scores far lower);
+# - DAgger rounds after cloning: surge/cast labels the clone's own states, and keeps labelling the online data, which
+#   the BC term then reads on every row;
 # - the learner is TD3 (twin Q heads, target-policy smoothing, delayed actor) with an annealed TD3+BC term;
 # - the critic is an LSTM trunk over the observation with LayerNorm Q heads on (embedding, action), and its
 #   state, like the actor's, is stored with the data (R2D2);
@@ -61,6 +63,9 @@ pretrain:
   expert_frames: 300000
   expert_floor: 0.3          # a BC anchor stays: without it RL drifts below the clone (docs/training.md)
   bc_weight: 3.0
+  dagger_rounds: 6           # the clone drives, surge/cast labels its states, the clone learns the labels (DAgger)
+  dagger_frames: 16384
+  dagger_bc_steps: 1000
 eval:
   episodes: 1000
   every_frames: 50000
