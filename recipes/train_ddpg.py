@@ -202,7 +202,10 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         for r in range(p.dagger_rounds + 1):
             if r:
                 for data in Collector(
-                    env, TensorDictSequential(*acting), frames_per_batch=1024, total_frames=p.dagger_frames
+                    env,
+                    TensorDictSequential(*acting),
+                    frames_per_batch=cfg.collector.frames_per_batch,
+                    total_frames=p.dagger_frames,
                 ):
                     rb.extend(ids.assign(data.reshape(-1)).select(*keys))
                     counters["pretrain_frames"] += data.numel()

@@ -12,6 +12,8 @@ from plume_rl.cli import main
 from plume_rl.demos import TRAJ_KEY
 from plume_rl.evaluation import evaluate, read_training_log
 from plume_rl.runs import Checkpointer
+from plume_rl.training.dagger import EXPERT_ACTION_KEY
+from plume_rl.training.losses import circular_distance
 from plume_rl.training.replay import make_replay_buffer
 from plume_rl.training.runner import train
 
@@ -76,6 +78,8 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
     monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
     over = [*TINY, "replay.slice_len=8", "pretrain.episodes=8", "pretrain.bc_steps=300", "pretrain.critic_steps=10"]
     over += ["pretrain.expert_frames=256", "pretrain.only_successful=false", "pretrain.num_envs=4"]
+    over += ["pretrain.dagger_rounds=1", "pretrain.dagger_frames=64", "pretrain.dagger_bc_steps=5"]
+    over += ["eval.interim_episodes=8"]
     run_dir, _ = train("lstm_ddpg_supervised", over, root=tmp_path)
     _outputs_ok(run_dir)
     # the expert's demonstrations were collected into the run, with negative ids
@@ -87,10 +91,19 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
     ids = expert[:][TRAJ_KEY]
     assert len(expert) == meta["steps"] and sorted(ids.unique().tolist()) == list(range(-8, 0))
     assert (online[:][TRAJ_KEY] >= 0).all()
+    # the DAgger round: the clone drove (its 64 frames come first in the online buffer), surge/cast labelled every
+    # step with a heading of its own, and the labels go on during RL
+    stored = online[:]
+    labels, actions = stored[EXPERT_ACTION_KEY].squeeze(-1), stored["action"].squeeze(-1)
+    assert len(stored) == 64 + 256 and labels.abs().max() <= torch.pi
+    assert (circular_distance(labels, actions) > 1e-3).any()
+    assert len(_metric(run_dir, "pretrain/dagger_success_rate")) == 1
     # behaviour cloning lowered the BC loss
     rows = [line.split(",") for line in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
     bc = [float(v) for _, k, v in rows if k == "pretrain/loss_bc"]
-    assert len(bc) >= 2 and bc[-1] < bc[0]
+    # the first 4 rows are the 300 BC steps on the demonstrations (logged every 100 and at the last); the DAgger
+    # round's 5 steps (2 rows) add the labelled rollouts to the loss
+    assert len(bc) == 4 + 2 and bc[3] < bc[0]
 
 
 def _metric(run_dir, key):
@@ -106,6 +119,7 @@ def test_upflow_frame_bc_term_actor_delay_and_keep_best(tmp_path):
         "pretrain.bc_steps=20",
         "pretrain.critic_steps=5",
         "pretrain.num_envs=8",
+        "pretrain.dagger_rounds=0",
     ]
     over.append("pretrain.only_successful=false")
     over += ["model.frame=upflow", "pretrain.bc_weight=1.0", "pretrain.expert_frames=10000"]
