@@ -60,6 +60,7 @@ nav:
       - 8. Bring your own plume data: tutorials/bring-your-own-plume.md
   - Guides:
       - Training: training.md
+      - "Scale-out: sweeps on Ray": scale-out.md
       - Evaluation protocol: evaluation.md
       - Classical baselines: baselines.md
       - Demonstrations: demonstrations.md
@@ -76,4 +77,5 @@ nav:
       - Policies: api/policies.md
       - Visualisation: api/viz.md
       - Runs: api/runs.md
+      - Scale-out: api/scaleout.md
   - Development: development.md

@@ -4,7 +4,8 @@
 runs the evaluation protocol (fixed episodes, Table I's metrics) for one or more policies and writes their reports;
 ``plume-rl scenarios`` lists the built-in scenarios; ``plume-rl record POLICY --out FILE.rrd`` records episodes for
 the rerun viewer and ``plume-rl record --out FILE.npz`` writes the simulator's plume to a recorded-plume file;
-``plume-rl view FILE.rrd`` opens a recording in the rerun viewer.
+``plume-rl view FILE.rrd`` opens a recording in the rerun viewer; ``plume-rl sweep`` trains many seeds and grid
+values on Ray Tune and ``plume-rl aggregate`` reports over run folders (:mod:`plume_rl.scaleout.cli`).
 
 Each subcommand is one ``_add_<name>(sub)`` function that adds its parser and sets ``func``; :func:`build_parser`
 calls them in turn. Errors a user can fix (``ValueError``, ``FileNotFoundError``, ``FileExistsError``) end the
@@ -468,6 +469,8 @@ def _add_view(sub: argparse._SubParsersAction) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``plume-rl``: one ``_add_<name>`` call per subcommand."""
+    from plume_rl.scaleout.cli import add_aggregate, add_sweep
+
     parser = argparse.ArgumentParser(prog="plume-rl", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     _add_run(sub)
@@ -478,6 +481,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demos(sub)
     _add_train(sub)
     _add_reproduce(sub)
+    add_sweep(sub)
+    add_aggregate(sub)
     return parser
 
 

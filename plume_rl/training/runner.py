@@ -8,6 +8,7 @@ commented blocks calling factories of this package.
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 from pathlib import Path
 from types import ModuleType
@@ -16,10 +17,12 @@ from typing import Any
 from plume_rl.config import from_dict, to_dict
 from plume_rl.training.config import RecipeConfig, load_recipe, recipe_dir
 
-__all__ = ["RERUN_FILE", "SCRIPTS", "load_script", "train"]
+__all__ = ["RERUN_FILE", "SCRIPTS", "TRAINING_FILE", "load_script", "train"]
 
 #: The rerun recording ``train(..., rerun_episodes=n)`` writes into the run folder.
 RERUN_FILE = "episodes.rrd"
+#: The training figures (frames, wall time, frames/s, what stopped the run) written into the run folder at the end.
+TRAINING_FILE = "training.json"
 
 #: The script that trains each algorithm, in the recipe folder.
 SCRIPTS: dict[str, str] = {
@@ -63,9 +66,10 @@ def train(
             ``RUN_DIR/episodes.rrd`` for the rerun viewer (0: none; see :func:`plume_rl.viz.rerun_log.record_episodes`).
 
     Returns:
-        ``(run_dir, summary)``: the run folder and the final evaluation's summary.
+        ``(run_dir, summary)``: the run folder and the final evaluation's summary; its ``training`` entry (frames,
+        wall time, frames/s) is also written to ``RUN_DIR/training.json``.
     """
-    from plume_rl.runs import create_run_dir, load_config, open_run_dir, save_config
+    from plume_rl.runs import _atomic_write_text, create_run_dir, load_config, open_run_dir, save_config
 
     if isinstance(rerun_episodes, bool) or not isinstance(rerun_episodes, int) or rerun_episodes < 0:
         raise ValueError(f"rerun_episodes must be an integer >= 0, got {rerun_episodes!r}")
@@ -86,6 +90,7 @@ def train(
         run_dir = create_run_dir(cfg.name, root)
         save_config(run_dir, to_dict(cfg))
         summary = script.main(cfg, run_dir, resume=False)
+    _atomic_write_text(run_dir / TRAINING_FILE, json.dumps(summary.get("training") or {}, indent=1) + "\n")
     if rerun_episodes:
         from plume_rl.viz.rerun_log import record_episodes
 
