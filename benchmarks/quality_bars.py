@@ -11,7 +11,9 @@ Each recipe is trained once per seed with ``plume-rl train`` on its frame budget
 policy however busy the machine is; wall time and frames/s are printed beside it) and its final policy is scored by
 the evaluation protocol on ``--episodes`` test episodes (evaluation seed 0: the same episodes for every policy). The
 classical baselines are scored on the same episodes. Seeds: 0-4 for ``lstm_ddpg_supervised``, 0-2 for the others,
-unless ``--seeds`` is given. ``--jobs 2`` trains two runs side by side, one thread each (say so beside the times).
+unless ``--seeds`` is given. The trainings run through the scale-out engine (Ray Tune,
+:func:`plume_rl.scaleout.engine.run_trials`): ``--jobs 2`` trains two runs side by side, the cores shared among them
+(say so beside the times); ``--address`` runs them on a Ray cluster.
 
 The bars, each checked on every seed (not on the mean):
 
@@ -29,9 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 PAPER_SUCCESS = {"ddpg": 0.9724, "lstm_ddpg": 0.9803, "lstm_ddpg_supervised": 0.9881}
@@ -41,20 +41,14 @@ BASELINES = ("surge-cast", "dp", "upflow")
 REACH_LEVEL = 0.95
 
 
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-
-
-def train_one(recipe: str, seed: int, overrides: list[str], root: str) -> dict:
-    """Trains ``recipe`` with ``seed``; returns its test figures, training figures and convergence."""
+def run_figures(recipe: str, seed: int, run_dir: Path) -> dict:
+    """A finished run's test figures, training figures and convergence."""
     from plume_rl.evaluation import episodes_to_success, read_training_log
-    from plume_rl.training.runner import train
+    from plume_rl.training.runner import TRAINING_FILE
 
-    run_dir, summary = train(recipe, [*overrides, f"seed={seed}"], root=Path(root) / f"seed{seed}")
+    summary = json.loads((run_dir / "eval" / "summary.json").read_text())["summary"]
+    training = json.loads((run_dir / TRAINING_FILE).read_text())
     log = run_dir / "episodes.csv"
-    training = summary.get("training", {})
     return {
         "recipe": recipe,
         "seed": seed,
@@ -84,7 +78,8 @@ def main() -> None:
     ap.add_argument("--recipes", nargs="+", default=["lstm_ddpg_supervised", "lstm_ddpg", "ddpg", "ppo", "lstm_ppo"])
     ap.add_argument("--seeds", nargs="+", type=int, default=None, help="default: 0-4 supervised, 0-2 the others")
     ap.add_argument("--episodes", type=int, default=1000)
-    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=1, help="trainings side by side (the cores shared among them)")
+    ap.add_argument("--address", default=None, help="a Ray cluster to train on")
     ap.add_argument("--set", nargs="*", default=[], metavar="RECIPE:KEY=VALUE", help="per-recipe overrides")
     ap.add_argument("--baselines", nargs="*", default=list(BASELINES), help="classical baselines to score (none: skip)")
     ap.add_argument("--out", default="runs/quality_bars")
@@ -100,6 +95,8 @@ def main() -> None:
         return
 
     from plume_rl.runs import create_run_dir
+    from plume_rl.scaleout.engine import check_address, run_trials, trial_resources
+    from plume_rl.scaleout.spec import Trial
     from plume_rl.training.config import load_recipe
 
     per_recipe: dict[str, list[str]] = {r: [] for r in args.recipes}
@@ -109,22 +106,26 @@ def main() -> None:
             raise SystemExit(f"--set {item!r}: expected RECIPE:KEY=VALUE with RECIPE one of {args.recipes}")
         per_recipe[recipe].append(kv)
     common = [f"eval.episodes={args.episodes}"]
-    for r in args.recipes:  # every config error before any training
-        load_recipe(r, [*common, *per_recipe[r]])
-    out = create_run_dir("bars", args.out)
-    print(f"report folder: {out}", flush=True)
-
-    jobs = [
-        (r, s, [*common, *per_recipe[r]], str(out / r))
+    trials = [
+        Trial(r, r, s, (*common, *per_recipe[r], f"seed={s}"), r)
         for r in args.recipes
         for s in (args.seeds if args.seeds is not None else DEFAULT_SEEDS.get(r, [0, 1, 2]))
     ]
-    results = []
-    with ProcessPoolExecutor(max_workers=args.jobs, initializer=_one_thread if args.jobs > 1 else None) as pool:
-        for fut in [pool.submit(train_one, *j) for j in jobs]:
-            results.append(fut.result())
-            print(json.dumps(results[-1]), flush=True)
-            (out / "results.json").write_text(json.dumps({"runs": results, "baselines": {}}, indent=1))
+    for t in trials:  # every config error before any training
+        load_recipe(t.recipe, list(t.overrides))
+    cpus, num_cpus = trial_resources(args.jobs, args.address)
+    check_address(args.address)
+    out = create_run_dir("bars", args.out)
+    print(f"report folder: {out}", flush=True)
+
+    outcome = run_trials(trials, out, address=args.address, cpus_per_trial=cpus, num_cpus=num_cpus)
+    for trial_id, error in outcome.failed.items():
+        print(f"training {trial_id} failed: {error}", flush=True)
+    done = [t for t in trials if t.trial_id in outcome.finished]
+    results = [run_figures(t.recipe, t.seed, outcome.finished[t.trial_id]) for t in done]
+    for x in results:
+        print(json.dumps(x), flush=True)
+    (out / "results.json").write_text(json.dumps({"runs": results, "baselines": {}}, indent=1))
 
     from plume_rl.evaluation import evaluate
 
@@ -182,5 +183,4 @@ def report(results: list[dict], base: dict[str, dict]) -> None:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     main()

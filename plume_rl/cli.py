@@ -344,7 +344,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 def _reproduce(args: argparse.Namespace) -> int:
     from plume_rl.training.reproduce import reproduce
 
-    folder, table = reproduce(args.profile, seeds=tuple(args.seeds), out=args.out, scenario=args.scenario)
+    run = {"seeds": tuple(args.seeds), "out": args.out, "scenario": args.scenario, "jobs": args.jobs}
+    folder, table = reproduce(args.profile, **run, address=args.address)
     print(table, end="")
     print(f"wrote {folder}", file=sys.stderr)
     return 0
@@ -367,6 +368,8 @@ def _add_reproduce(sub: argparse._SubParsersAction) -> None:
     rp.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (mean ± std over them)")
     rp.add_argument("--scenario", default="paper")
     rp.add_argument("--out", default=None, help="report folder (must not exist); default runs/reproduce/<profile>")
+    rp.add_argument("--jobs", type=int, default=1, help="trainings side by side, the cores shared among them")
+    rp.add_argument("--address", default=None, help="run the trainings on a Ray cluster (auto, HOST:PORT, ray://...)")
     rp.set_defaults(func=_reproduce)
 
 

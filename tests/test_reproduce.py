@@ -21,7 +21,7 @@ def test_reproduce_smoke_profile(tmp_path, capsys):
     cells = per_seed.split("|")[2:-1]  # dp, ddpg, ...: the baselines have one figure, learned methods one per seed
     assert cells[0].count("%") == 1 and cells[1].count("%") == 2
     assert "Episodes to 95 % training success" in table
-    assert len(list((out / "runs").iterdir())) == 8  # 4 learned methods x 2 seeds
+    assert len(list((out / "runs").glob("*/seed*/*/policy.pt"))) == 8  # 4 learned methods x 2 seeds
     figures = sorted(p.name for p in (out / "figures").iterdir())
     assert figures == [
         "fig10_learning_supervised.png",

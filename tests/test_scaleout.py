@@ -2,6 +2,7 @@
 
 import json
 import math
+import os
 import statistics
 
 import pytest
@@ -181,3 +182,20 @@ def test_aggregate_of_nothing_names_the_folder(tmp_path, capsys):
     assert main(["aggregate", str(tmp_path / "empty")]) == 2
     assert "no finished run folder" in capsys.readouterr().err
     assert main(["aggregate", str(tmp_path / "missing")]) == 2
+
+
+def test_jobs_share_the_cores_and_trial_ids_are_unique(tmp_path):
+    from plume_rl.scaleout import Trial
+    from plume_rl.scaleout.engine import run_trials, trial_resources
+
+    cores = os.cpu_count() or 1
+    assert trial_resources(1) == (cores, cores)
+    assert trial_resources(2)[0] == max(1, cores // 2)
+    assert trial_resources(2, address="auto")[1] is None
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(SweepError, match="--jobs"):
+            trial_resources(bad)
+    twice = [Trial("ddpg", "ddpg", 0, ("seed=0",), "ddpg")] * 2
+    with pytest.raises(SweepError, match="share an id"):
+        run_trials(twice, tmp_path / "sweep")
+    assert not (tmp_path / "sweep").exists()

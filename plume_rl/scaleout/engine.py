@@ -13,9 +13,11 @@ On a cluster every node must see ``DIR`` at the same path (a shared file system)
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -25,7 +27,7 @@ from urllib.parse import urlsplit
 
 from plume_rl.scaleout.spec import SweepError, SweepSpec, Trial
 
-__all__ = ["SweepOutcome", "check_address", "finished_run", "run_sweep", "run_trials"]
+__all__ = ["SweepOutcome", "check_address", "finished_run", "run_sweep", "run_trials", "trial_resources"]
 
 #: Ray Tune's own files (experiment state, trial logs) in the sweep folder: ``DIR/tune/attempt-<n>``.
 TUNE_DIR = "tune"
@@ -77,6 +79,20 @@ def check_address(address: str | None, *, timeout_s: float = 5.0) -> None:
         raise SweepError(f"--address {address!r}: nothing answers at {host}:{port} ({e})") from e
 
 
+def trial_resources(jobs: int, address: str | None = None) -> tuple[int, int | None]:
+    """``(cpus_per_trial, num_cpus)`` for ``jobs`` trainings side by side: this machine's cores shared among them.
+
+    ``num_cpus`` (the local Ray instance's CPUs) is ``None`` with ``address``: a cluster has its own.
+
+    Raises:
+        SweepError: If ``jobs`` is not an integer >= 1.
+    """
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise SweepError(f"--jobs must be an integer >= 1, got {jobs!r}")
+    cpus = max(1, (os.cpu_count() or 1) // jobs)
+    return cpus, None if address is not None else cpus * jobs
+
+
 def finished_run(root: Path) -> Path | None:
     """The newest run folder below a trial's ``root`` that finished (it has ``training.json``), if any."""
     from plume_rl.training.runner import TRAINING_FILE
@@ -92,7 +108,7 @@ def _resumable_run(root: Path) -> Path | None:
     return max((p.parent for p in runs), key=lambda p: p.stat().st_mtime) if runs else None
 
 
-def _train_trial(recipe: str, trial: Trial, sweep_dir: Path, threads: int) -> dict[str, Any]:
+def _train_trial(trial: Trial, sweep_dir: Path, threads: int) -> dict[str, Any]:
     """Runs one trial to its end (or finds it finished) and returns its figures; runs inside a Ray worker."""
     import torch
 
@@ -107,7 +123,7 @@ def _train_trial(recipe: str, trial: Trial, sweep_dir: Path, threads: int) -> di
         if resumable is not None:
             run, _ = train(resume=resumable)
         else:
-            run, _ = train(recipe, list(trial.overrides), root=root)
+            run, _ = train(trial.recipe, list(trial.overrides), root=root)
     summary = json.loads((run / "eval" / "summary.json").read_text(encoding="utf-8"))["summary"]
     return {
         "success_rate": summary["success_rate"],
@@ -121,7 +137,7 @@ def _tune_trainable(config: dict[str, Any]) -> None:
     from ray import tune
 
     trial = Trial(**{**config["trial"], "overrides": tuple(config["trial"]["overrides"])})
-    tune.report(_train_trial(config["recipe"], trial, Path(config["sweep_dir"]), int(config["threads"])))
+    tune.report(_train_trial(trial, Path(config["sweep_dir"]), int(config["threads"])))
 
 
 def _import_tune() -> Any:
@@ -148,7 +164,6 @@ def _init_ray(address: str | None, num_cpus: int | None) -> None:
 
 
 def run_trials(
-    recipe: str,
     trials: Sequence[Trial],
     sweep_dir: str | os.PathLike,
     *,
@@ -156,11 +171,13 @@ def run_trials(
     cpus_per_trial: int = 1,
     num_cpus: int | None = None,
 ) -> SweepOutcome:
-    """Runs ``trials`` of ``recipe`` on Ray Tune; the finished ones (their run folders say so) are skipped.
+    """Runs ``trials`` on Ray Tune; the finished ones (their run folders say so) are skipped.
+
+    This is the one way plume-rl runs many trainings: ``plume-rl sweep``, ``plume-rl reproduce`` and the quality-bar
+    benchmark all call it.
 
     Args:
-        recipe: The recipe every trial trains (a name or a YAML path).
-        trials: The trials (:meth:`SweepSpec.trials`).
+        trials: The trials (:meth:`SweepSpec.trials`, or any list with distinct ``trial_id``).
         sweep_dir: The sweep folder (made if missing).
         address: A Ray cluster (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``); ``None`` starts Ray in this process.
         cpus_per_trial: CPUs Ray reserves for each trial, and its torch threads.
@@ -171,6 +188,9 @@ def run_trials(
     """
     if isinstance(cpus_per_trial, bool) or not isinstance(cpus_per_trial, int) or cpus_per_trial < 1:
         raise SweepError(f"--cpus-per-trial must be an integer >= 1, got {cpus_per_trial!r}")
+    ids = [t.trial_id for t in trials]
+    if len(set(ids)) != len(ids):
+        raise SweepError(f"two trials share an id: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
     check_address(address)
     t0 = time.perf_counter()
     out = Path(sweep_dir).resolve()
@@ -192,7 +212,6 @@ def run_trials(
     tuner = tune.Tuner(
         tune.with_resources(_tune_trainable, {"cpu": cpus_per_trial}),
         param_space={
-            "recipe": recipe,
             "sweep_dir": str(out),
             "threads": cpus_per_trial,
             "trial": tune.grid_search([asdict(t) for t in pending]),
@@ -204,7 +223,8 @@ def run_trials(
             verbose=0,
         ),
     )
-    grid = tuner.fit()
+    with contextlib.redirect_stdout(sys.stderr):  # Tune's progress is not the caller's output (a table, a report)
+        grid = tuner.fit()
     trial_s = 0.0
     for result in grid:
         trial_id = Trial(**{**result.config["trial"], "overrides": ()}).trial_id
@@ -261,9 +281,7 @@ def run_sweep(
     if not resume:
         out.mkdir(parents=True, exist_ok=True)
         spec.save(out)
-    outcome = run_trials(
-        spec.recipe, spec.trials(), out, address=address, cpus_per_trial=cpus_per_trial, num_cpus=num_cpus
-    )
+    outcome = run_trials(spec.trials(), out, address=address, cpus_per_trial=cpus_per_trial, num_cpus=num_cpus)
     _write_failures(out, outcome)
     if not outcome.finished:
         return outcome, {}

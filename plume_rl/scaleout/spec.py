@@ -79,12 +79,14 @@ class Trial:
         folder: The configuration's folder name under ``DIR/runs``.
         seed: The training seed.
         overrides: Every ``key=value`` item of the run, the seed's last.
+        recipe: The recipe it trains (a built-in name or a YAML path).
     """
 
     config: str
     folder: str
     seed: int
     overrides: tuple[str, ...]
+    recipe: str
 
     @property
     def trial_id(self) -> str:
@@ -123,7 +125,7 @@ class SweepSpec:
     def trials(self) -> list[Trial]:
         """Every configuration × seed, configuration-major."""
         return [
-            Trial(label, folder, seed, (*self.overrides, *items, f"seed={seed}"))
+            Trial(label, folder, seed, (*self.overrides, *items, f"seed={seed}"), self.recipe)
             for label, folder, items in self.configs()
             for seed in self.seeds
         ]

@@ -10,6 +10,7 @@ moving training success first reaches 95 % (:func:`plume_rl.evaluation.episodes_
 
 from __future__ import annotations
 
+import json
 import os
 import statistics
 from pathlib import Path
@@ -112,8 +113,13 @@ def reproduce(
     out: str | os.PathLike | None = None,
     scenario: str = "paper",
     figures: bool = True,
+    jobs: int = 1,
+    address: str | None = None,
 ) -> tuple[Path, str]:
     """Trains and evaluates every method; writes ``table.md`` and the figures into a new report folder.
+
+    The trainings run through the scale-out engine (:func:`plume_rl.scaleout.engine.run_trials`, Ray Tune), each in
+    ``<folder>/runs/<method>/seed<k>``.
 
     Args:
         profile: A key of :data:`PROFILES`.
@@ -122,39 +128,58 @@ def reproduce(
         scenario: The scenario (the paper's by default; the ``smoke`` profile sets its own).
         figures: Also draw Figs. 6–11 (:func:`plume_rl.viz.figures.paper_figures`, first seed's runs) into
             ``<folder>/figures``.
+        jobs: Trainings side by side; each gets ``cores // jobs`` CPUs and as many torch threads.
+        address: A Ray cluster to run the trainings on (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``).
 
     Returns:
         ``(folder, markdown table)``.
+
+    Raises:
+        RuntimeError: If a training failed (the others finish first; their run folders stay).
     """
     from plume_rl.evaluation import convergence_from_log, episodes_to_success, evaluate, read_training_log
     from plume_rl.runs import create_run_dir
-    from plume_rl.training.runner import train
+    from plume_rl.scaleout.engine import check_address, run_trials, trial_resources
+    from plume_rl.scaleout.spec import Trial
+    from plume_rl.training.config import load_recipe
 
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; one of {', '.join(PROFILES)}")
     if not seeds:
         raise ValueError("give at least one seed")
+    cpus, num_cpus = trial_resources(jobs, address)
+    check_address(address)
     prof = PROFILES[profile]
+    overrides = [f"scenario={scenario}", *prof["overrides"], f"eval.episodes={prof['episodes']}"]
+    sc_over = _scenario_overrides(overrides)
+    scenario = next(o.split("=", 1)[1] for o in reversed(overrides) if o.startswith("scenario="))
+    trials = []
+    for name in LEARNED:
+        extra = [*prof.get("per_recipe", {}).get(name, [])]
+        extra += prof.get("supervised", []) if name == "lstm_ddpg_supervised" else []
+        for s in seeds:
+            items = (*overrides, *extra, f"seed={s}")
+            load_recipe(name, list(items))  # every config error before any training
+            trials.append(Trial(name, name, s, items, name))
     if out is None:
         folder = create_run_dir(profile, "runs/reproduce")
     else:
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=False)
-    overrides = [f"scenario={scenario}", *prof["overrides"], f"eval.episodes={prof['episodes']}"]
-    sc_over = _scenario_overrides(overrides)
-    scenario = next(o.split("=", 1)[1] for o in reversed(overrides) if o.startswith("scenario="))
+    outcome = run_trials(trials, folder, address=address, cpus_per_trial=cpus, num_cpus=num_cpus)
+    if outcome.failed:
+        failed = "; ".join(f"{t}: {e}" for t, e in outcome.failed.items())
+        raise RuntimeError(f"{len(outcome.failed)} trainings failed ({failed}); their folders are in {folder}")
     cells: dict[str, list[dict[str, float | None]]] = {}
     first_runs: dict[str, Path] = {}
-    for name in LEARNED:
-        for s in seeds:
-            extra = [*prof.get("per_recipe", {}).get(name, [])]
-            extra += prof.get("supervised", []) if name == "lstm_ddpg_supervised" else []
-            run_dir, summary = train(name, [*overrides, *extra, f"seed={s}"], root=folder / "runs")
-            first_runs.setdefault(name, run_dir)
-            log = run_dir / "episodes.csv"
-            conv = convergence_from_log(log) if log.is_file() else None
-            to95 = episodes_to_success(read_training_log(log).success, 0.95) if log.is_file() else None
-            cells.setdefault(name, []).append(_cells(summary, conv, to95))
+    for trial in trials:
+        run_dir = outcome.finished[trial.trial_id]
+        summary = json.loads((run_dir / "eval" / "summary.json").read_text(encoding="utf-8"))["summary"]
+        first_runs.setdefault(trial.recipe, run_dir)
+        log = run_dir / "episodes.csv"
+        conv = convergence_from_log(log) if log.is_file() else None
+        to95 = episodes_to_success(read_training_log(log).success, 0.95) if log.is_file() else None
+        cells.setdefault(trial.recipe, []).append(_cells(summary, conv, to95))
     for name in BASELINES:
         report = evaluate(name, scenario, episodes=prof["episodes"], overrides=sc_over)
         cells[name] = [_cells(report.summary, None)]
