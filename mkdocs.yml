@@ -58,6 +58,7 @@ nav:
       - 6. Evaluate and compare policies: tutorials/evaluate-and-compare.md
       - 7. Visualise with rerun: tutorials/visualise-with-rerun.md
       - 8. Bring your own plume data: tutorials/bring-your-own-plume.md
+      - 9. Sweep seeds and values on Ray: tutorials/sweep-on-ray.md
   - Guides:
       - Training: training.md
       - "Scale-out: sweeps on Ray": scale-out.md

@@ -148,11 +148,12 @@ def _import_tune() -> Any:
     return tune
 
 
-def _init_ray(address: str | None, num_cpus: int | None) -> None:
+def _init_ray(address: str | None, num_cpus: int | None) -> bool:
+    """Starts (or joins) Ray unless this process is already connected; ``True`` if it did."""
     import ray
 
     if ray.is_initialized():
-        return
+        return False
     kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": True, "configure_logging": False}
     try:
         if address is None:
@@ -161,6 +162,28 @@ def _init_ray(address: str | None, num_cpus: int | None) -> None:
             ray.init(address=address, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as e:
         raise SweepError(f"--address {address!r}: Ray could not connect ({e})") from e
+    return True
+
+
+def _fit(tune: Any, pending: Sequence[Trial], out: Path, cpus_per_trial: int) -> Any:
+    """One Ray Tune experiment over ``pending`` (``DIR/tune/attempt-<n>``); returns its ``ResultGrid``."""
+    attempt = 1 + sum(1 for _ in (out / TUNE_DIR).glob("attempt-*")) if (out / TUNE_DIR).is_dir() else 1
+    tuner = tune.Tuner(
+        tune.with_resources(_tune_trainable, {"cpu": cpus_per_trial}),
+        param_space={
+            "sweep_dir": str(out),
+            "threads": cpus_per_trial,
+            "trial": tune.grid_search([asdict(t) for t in pending]),
+        },
+        run_config=tune.RunConfig(
+            name=f"attempt-{attempt}",
+            storage_path=str(out / TUNE_DIR),
+            failure_config=tune.FailureConfig(max_failures=0),
+            verbose=0,
+        ),
+    )
+    with contextlib.redirect_stdout(sys.stderr):  # Tune's progress is not the caller's output (a table, a report)
+        return tuner.fit()
 
 
 def run_trials(
@@ -207,24 +230,14 @@ def run_trials(
         outcome.wall_s = time.perf_counter() - t0
         return outcome
     tune = _import_tune()
-    _init_ray(address, num_cpus)
-    attempt = 1 + sum(1 for _ in (out / TUNE_DIR).glob("attempt-*")) if (out / TUNE_DIR).is_dir() else 1
-    tuner = tune.Tuner(
-        tune.with_resources(_tune_trainable, {"cpu": cpus_per_trial}),
-        param_space={
-            "sweep_dir": str(out),
-            "threads": cpus_per_trial,
-            "trial": tune.grid_search([asdict(t) for t in pending]),
-        },
-        run_config=tune.RunConfig(
-            name=f"attempt-{attempt}",
-            storage_path=str(out / TUNE_DIR),
-            failure_config=tune.FailureConfig(max_failures=0),
-            verbose=0,
-        ),
-    )
-    with contextlib.redirect_stdout(sys.stderr):  # Tune's progress is not the caller's output (a table, a report)
-        grid = tuner.fit()
+    started = _init_ray(address, num_cpus)
+    try:
+        grid = _fit(tune, pending, out, cpus_per_trial)
+    finally:
+        if started:  # a Ray instance (or connection) this call made is this call's to close
+            import ray
+
+            ray.shutdown()
     trial_s = 0.0
     for result in grid:
         trial_id = Trial(**{**result.config["trial"], "overrides": ()}).trial_id
