@@ -45,7 +45,7 @@ optim:
 collector:
   frames_per_batch: 1024
   total_frames: 300000
-  time_budget_min: 40        # a safety cap only: the frame budget ends the run
+  time_budget_min: 90        # a safety cap only: the frame budget ends the run
   checkpoint_every: 50       # batches; each checkpoint also saves the replay buffer
 replay:
   capacity: 500000

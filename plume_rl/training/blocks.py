@@ -287,11 +287,13 @@ class BestByValidation(torch.nn.Module):
 
 
 def set_aside_finals(run_dir: Path, frames: int) -> None:
-    """On resume: moves an earlier finish's ``policy*.pt`` and ``eval/`` to ``*-step-<frames>`` (never overwritten).
+    """On resume: moves an earlier finish's ``policy*.pt``, ``eval/`` and ``training.json`` to ``*-step-<frames>``.
 
-    The resumed run then writes its own final files beside them.
+    Nothing is overwritten; the resumed run then writes its own final files beside them.
     """
-    for old in sorted(run_dir.glob("policy*.pt")) + [run_dir / "eval"]:
+    from plume_rl.training.runner import TRAINING_FILE
+
+    for old in sorted(run_dir.glob("policy*.pt")) + [run_dir / "eval", run_dir / TRAINING_FILE]:
         if old.exists():
             aside = old.with_name(f"{old.stem}-step-{frames}{old.suffix}")
             if aside.exists():

@@ -90,7 +90,6 @@ def train(
         run_dir = create_run_dir(cfg.name, root)
         save_config(run_dir, to_dict(cfg))
         summary = script.main(cfg, run_dir, resume=False)
-    _atomic_write_text(run_dir / TRAINING_FILE, json.dumps(summary.get("training") or {}, indent=1) + "\n")
     if rerun_episodes:
         from plume_rl.viz.rerun_log import record_episodes
 
@@ -102,4 +101,6 @@ def train(
             seed=cfg.eval.seed,
             overrides=dict(cfg.env.overrides),
         )
+    # last: a run folder with this file has finished (the sweeps' engine never runs it again)
+    _atomic_write_text(run_dir / TRAINING_FILE, json.dumps(summary.get("training") or {}, indent=1) + "\n")
     return run_dir, summary
