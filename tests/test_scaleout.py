@@ -107,6 +107,7 @@ def test_bad_input_stops_a_sweep_before_any_folder_or_trial(tmp_path):
     assert main(["sweep", "ddpg", "--seeds", "2-1", "--out", str(tmp_path / "s3")]) == 2
     assert main(["sweep", "ddpg", "--grid", "optim.lrr=1", "--out", str(tmp_path / "s3")]) == 2
     assert main(["sweep", "--resume", str(tmp_path / "s3")]) == 2
+    assert main(["sweep", "ddpg", "--cpus-per-trial", "999", "--out", str(tmp_path / "s3")]) == 2
     assert not (tmp_path / "s3").exists()
 
 
@@ -198,4 +199,6 @@ def test_jobs_share_the_cores_and_trial_ids_are_unique(tmp_path):
     twice = [Trial("ddpg", "ddpg", 0, ("seed=0",), "ddpg")] * 2
     with pytest.raises(SweepError, match="share an id"):
         run_trials(twice, tmp_path / "sweep")
+    with pytest.raises(SweepError, match="--cpus-per-trial"):
+        run_trials(twice[:1], tmp_path / "sweep", cpus_per_trial=cores + 1)
     assert not (tmp_path / "sweep").exists()

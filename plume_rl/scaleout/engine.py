@@ -27,7 +27,15 @@ from urllib.parse import urlsplit
 
 from plume_rl.scaleout.spec import SweepError, SweepSpec, Trial
 
-__all__ = ["SweepOutcome", "check_address", "finished_run", "run_sweep", "run_trials", "trial_resources"]
+__all__ = [
+    "SweepOutcome",
+    "check_address",
+    "check_resources",
+    "finished_run",
+    "run_sweep",
+    "run_trials",
+    "trial_resources",
+]
 
 #: Ray Tune's own files (experiment state, trial logs) in the sweep folder: ``DIR/tune/attempt-<n>``.
 TUNE_DIR = "tune"
@@ -91,6 +99,19 @@ def trial_resources(jobs: int, address: str | None = None) -> tuple[int, int | N
         raise SweepError(f"--jobs must be an integer >= 1, got {jobs!r}")
     cpus = max(1, (os.cpu_count() or 1) // jobs)
     return cpus, None if address is not None else cpus * jobs
+
+
+def check_resources(cpus_per_trial: int, address: str | None = None, num_cpus: int | None = None) -> None:
+    """Checks that a trial's CPUs can be had: an integer >= 1, and no more than a local instance has.
+
+    Raises:
+        SweepError: Naming ``--cpus-per-trial`` and its value.
+    """
+    if isinstance(cpus_per_trial, bool) or not isinstance(cpus_per_trial, int) or cpus_per_trial < 1:
+        raise SweepError(f"--cpus-per-trial must be an integer >= 1, got {cpus_per_trial!r}")
+    local_cpus = num_cpus or os.cpu_count() or 1
+    if address is None and cpus_per_trial > local_cpus:
+        raise SweepError(f"--cpus-per-trial {cpus_per_trial}: this machine has {local_cpus} CPUs for Ray")
 
 
 def finished_run(root: Path) -> Path | None:
@@ -209,8 +230,7 @@ def run_trials(
     Returns:
         The outcome; a failed trial is in ``failed`` and did not stop the others.
     """
-    if isinstance(cpus_per_trial, bool) or not isinstance(cpus_per_trial, int) or cpus_per_trial < 1:
-        raise SweepError(f"--cpus-per-trial must be an integer >= 1, got {cpus_per_trial!r}")
+    check_resources(cpus_per_trial, address, num_cpus)
     ids = [t.trial_id for t in trials]
     if len(set(ids)) != len(ids):
         raise SweepError(f"two trials share an id: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
@@ -290,6 +310,7 @@ def run_sweep(
     elif out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise SweepError(f"{out}: already exists and is not empty; give a new --out, or --resume {out}")
     spec.check()
+    check_resources(cpus_per_trial, address, num_cpus)
     check_address(address)
     if not resume:
         out.mkdir(parents=True, exist_ok=True)
