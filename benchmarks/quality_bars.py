@@ -96,8 +96,7 @@ def main() -> None:
 
     from plume_rl.runs import create_run_dir
     from plume_rl.scaleout.engine import check_address, run_trials, trial_resources
-    from plume_rl.scaleout.spec import Trial
-    from plume_rl.training.config import load_recipe
+    from plume_rl.scaleout.spec import Trial, check_trials
 
     per_recipe: dict[str, list[str]] = {r: [] for r in args.recipes}
     for item in args.set:
@@ -111,8 +110,7 @@ def main() -> None:
         for r in args.recipes
         for s in (args.seeds if args.seeds is not None else DEFAULT_SEEDS.get(r, [0, 1, 2]))
     ]
-    for t in trials:  # every config error before any training
-        load_recipe(t.recipe, list(t.overrides))
+    check_trials(trials)  # every config error before any training
     cpus, num_cpus = trial_resources(args.jobs, args.address)
     check_address(args.address)
     out = create_run_dir("bars", args.out)

@@ -15,8 +15,7 @@ def _print_report(files: dict[str, Path]) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from plume_rl.runs import create_run_dir
-    from plume_rl.scaleout.engine import check_address, check_resources, run_sweep
+    from plume_rl.scaleout.engine import run_sweep
     from plume_rl.scaleout.spec import SweepError, SweepSpec, parse_grid, parse_seeds
 
     if args.resume is not None:
@@ -33,15 +32,13 @@ def _sweep(args: argparse.Namespace) -> int:
             recipe = str(Path(recipe).resolve())
         seeds = parse_seeds(args.seeds if args.seeds is not None else "0")
         spec = SweepSpec(recipe, tuple(seeds), tuple(args.overrides), parse_grid(args.grid))
-        spec.check()  # every configuration, the CPUs and the address are checked before a folder is made
-        check_resources(args.cpus_per_trial, args.address)
-        check_address(args.address)
-        out = Path(args.out) if args.out is not None else create_run_dir(Path(spec.recipe).stem, "runs/sweeps")
+        out = None if args.out is None else Path(args.out)  # run_sweep makes the default one once all is checked
     n = len(spec.trials())
-    print(f"sweep {out}: {n} trials ({len(spec.configs())} configurations x {len(spec.seeds)} seeds)", file=sys.stderr)
+    print(f"sweep: {n} trials ({len(spec.configs())} configurations x {len(spec.seeds)} seeds)", file=sys.stderr)
     outcome, files = run_sweep(
         spec, out, resume=args.resume is not None, address=args.address, cpus_per_trial=args.cpus_per_trial
     )
+    print(f"sweep folder: {outcome.sweep_dir}", file=sys.stderr)
     if outcome.skipped:
         print(f"{len(outcome.skipped)} trials had finished before and were not run again", file=sys.stderr)
     for trial_id, error in outcome.failed.items():

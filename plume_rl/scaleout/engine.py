@@ -130,21 +130,19 @@ def _resumable_run(root: Path) -> Path | None:
 
 
 def _train_trial(trial: Trial, sweep_dir: Path, threads: int) -> dict[str, Any]:
-    """Runs one trial to its end (or finds it finished) and returns its figures; runs inside a Ray worker."""
+    """Runs one unfinished trial to its end and returns its figures; runs inside a Ray worker."""
     import torch
 
     from plume_rl.training.runner import train
 
     torch.set_num_threads(threads)
     root = sweep_dir / "runs" / trial.folder / f"seed{trial.seed}"
-    run = finished_run(root)
     t0 = time.perf_counter()
-    if run is None:
-        resumable = _resumable_run(root)
-        if resumable is not None:
-            run, _ = train(resume=resumable)
-        else:
-            run, _ = train(trial.recipe, list(trial.overrides), root=root)
+    resumable = _resumable_run(root)  # run_trials passes no finished trial
+    if resumable is not None:
+        run, _ = train(resume=resumable)
+    else:
+        run, _ = train(trial.recipe, list(trial.overrides), root=root)
     summary = json.loads((run / "eval" / "summary.json").read_text(encoding="utf-8"))["summary"]
     return {
         "success_rate": summary["success_rate"],
@@ -277,7 +275,7 @@ def run_trials(
 
 def run_sweep(
     spec: SweepSpec,
-    sweep_dir: str | os.PathLike,
+    sweep_dir: str | os.PathLike | None = None,
     *,
     resume: bool = False,
     address: str | None = None,
@@ -288,7 +286,8 @@ def run_sweep(
 
     Args:
         spec: The sweep (with ``resume``: the one saved in ``sweep_dir``).
-        sweep_dir: The sweep folder: new (it must not exist, or be empty) or, with ``resume``, an earlier sweep's.
+        sweep_dir: The sweep folder: new (it must not exist, or be empty) or, with ``resume``, an earlier sweep's;
+            ``None``: a new ``runs/sweeps/<recipe>`` (``-1``, ``-2``, ... if taken), made once everything is checked.
         resume: Continue the sweep saved in ``sweep_dir``.
         address: See :func:`run_trials`.
         cpus_per_trial: See :func:`run_trials`.
@@ -300,18 +299,23 @@ def run_sweep(
     Raises:
         SweepError: Before any trial starts, on a bad spec, address or folder.
     """
+    from plume_rl.runs import create_run_dir
     from plume_rl.scaleout.aggregate import aggregate_runs, write_report
 
-    out = Path(sweep_dir)
+    if resume and sweep_dir is None:
+        raise SweepError("--resume needs the sweep folder")
+    out = None if sweep_dir is None else Path(sweep_dir)
     if resume:
         saved = SweepSpec.load(out)
         if saved != spec:
             raise SweepError(f"{out}: --resume continues the saved sweep; its spec differs from the one given")
-    elif out.exists() and (not out.is_dir() or any(out.iterdir())):
+    elif out is not None and out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise SweepError(f"{out}: already exists and is not empty; give a new --out, or --resume {out}")
     spec.check()
     check_resources(cpus_per_trial, address, num_cpus)
     check_address(address)
+    if out is None:
+        out = create_run_dir(Path(spec.recipe).stem, "runs/sweeps")
     if not resume:
         out.mkdir(parents=True, exist_ok=True)
         spec.save(out)

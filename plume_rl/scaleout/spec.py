@@ -19,7 +19,7 @@ from typing import Any
 from plume_rl.config import ConfigError
 from plume_rl.files import safe_name
 
-__all__ = ["SPEC_FILE", "SweepError", "SweepSpec", "Trial", "parse_grid", "parse_seeds"]
+__all__ = ["SPEC_FILE", "SweepError", "SweepSpec", "Trial", "check_trials", "parse_grid", "parse_seeds"]
 
 #: The spec's file in the sweep folder.
 SPEC_FILE = "sweep.json"
@@ -94,6 +94,23 @@ class Trial:
         return f"{self.folder}/seed{self.seed}"
 
 
+def check_trials(trials: list[Trial]) -> None:
+    """Loads every trial's recipe with its overrides (:func:`plume_rl.training.config.load_recipe`).
+
+    Raises:
+        SweepError: Naming the trial's configuration (or its recipe, when the configuration is the recipe itself)
+            and the recipe's own error.
+    """
+    from plume_rl.training.config import load_recipe
+
+    for t in trials:
+        try:
+            load_recipe(t.recipe, list(t.overrides))
+        except (ConfigError, FileNotFoundError, KeyError, ValueError) as e:
+            where = f"recipe {t.recipe!r}" if t.config == Path(t.recipe).stem else f"configuration {t.config!r}"
+            raise SweepError(f"{where}: {e}") from e
+
+
 @dataclass(frozen=True)
 class SweepSpec:
     """A recipe trained on every seed × every grid point.
@@ -131,26 +148,17 @@ class SweepSpec:
         ]
 
     def check(self) -> None:
-        """Loads every configuration's recipe once, so that any bad key or value is an error before a trial runs.
+        """Loads every trial's recipe, so that any bad key or value is an error before a trial runs.
 
         Raises:
             SweepError: Naming the configuration (its grid values) and the recipe's own error.
         """
-        from plume_rl.training.config import load_recipe
-
         if not self.seeds:
             raise SweepError("a sweep needs at least one seed (--seeds)")
         folders = [folder for _, folder, _ in self.configs()]
         if len(set(folders)) != len(folders):
             raise SweepError(f"--grid {self.grid}: two configurations would share a folder name; use distinct values")
-        for label, _, items in self.configs():
-            try:
-                load_recipe(self.recipe, [*self.overrides, *items, f"seed={self.seeds[0]}"])
-                for seed in self.seeds[1:]:
-                    load_recipe(self.recipe, [*self.overrides, *items, f"seed={seed}"])
-            except (ConfigError, FileNotFoundError, KeyError, ValueError) as e:
-                where = f"configuration {label!r}" if items else f"recipe {self.recipe!r}"
-                raise SweepError(f"{where}: {e}") from e
+        check_trials(self.trials())
 
     # ------------------------------------------------------------------ file
     def save(self, sweep_dir: str | os.PathLike) -> Path:

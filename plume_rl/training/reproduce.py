@@ -140,8 +140,7 @@ def reproduce(
     from plume_rl.evaluation import convergence_from_log, episodes_to_success, evaluate, read_training_log
     from plume_rl.runs import create_run_dir
     from plume_rl.scaleout.engine import check_address, run_trials, trial_resources
-    from plume_rl.scaleout.spec import Trial
-    from plume_rl.training.config import load_recipe
+    from plume_rl.scaleout.spec import Trial, check_trials
 
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; one of {', '.join(PROFILES)}")
@@ -157,10 +156,8 @@ def reproduce(
     for name in LEARNED:
         extra = [*prof.get("per_recipe", {}).get(name, [])]
         extra += prof.get("supervised", []) if name == "lstm_ddpg_supervised" else []
-        for s in seeds:
-            items = (*overrides, *extra, f"seed={s}")
-            load_recipe(name, list(items))  # every config error before any training
-            trials.append(Trial(name, name, s, items, name))
+        trials += [Trial(name, name, s, (*overrides, *extra, f"seed={s}"), name) for s in seeds]
+    check_trials(trials)  # every config error before any training
     if out is None:
         folder = create_run_dir(profile, "runs/reproduce")
     else:
