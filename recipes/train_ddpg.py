@@ -199,6 +199,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     if expert is not None and not counters["pretrained"]:
         cloning = BehaviourCloning(actor, expert, recurrent=cfg.recurrent, batch_size=n_batch, lr=p.lr)
         step = 0
+        validate_rounds = bool(p.dagger_rounds and cfg.eval.interim_episodes and cfg.eval.every_frames)
         for r in range(p.dagger_rounds + 1):
             if r:
                 for data in Collector(
@@ -215,8 +216,10 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
                 if i % 100 == 0 or i == n_steps - 1:
                     logger.log({"pretrain/loss_bc": loss_bc}, step=step)
                 step += 1
-            if r and cfg.eval.interim_episodes and cfg.eval.every_frames:
+            if validate_rounds:  # round 0 is plain behaviour cloning
                 logger.log({"pretrain/dagger_success_rate": keeper(actor)}, step=r)
+        if validate_rounds:  # DAgger hands back its best round, not its last (ties: the later round)
+            actor.load_state_dict(keeper.best.state_dict())
         learner.sync_targets()
         refresh_expert()
         for g in learner.opt_critic.param_groups:

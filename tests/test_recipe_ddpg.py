@@ -7,6 +7,7 @@ import pytest
 import torch
 import torchrl.collectors
 
+import plume_rl.training.blocks
 import plume_rl.training.replay
 from plume_rl.cli import main
 from plume_rl.demos import TRAJ_KEY
@@ -76,6 +77,13 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
         return buffers[-1]
 
     monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
+    validated = []  # the weights of every actor validated, scored by the order of the calls
+
+    def scoring(actor, **_):
+        validated.append(torch.cat([p.detach().flatten() for p in actor.parameters()]))
+        return [0.75, 0.25][len(validated) - 1] if len(validated) <= 2 else 0.5
+
+    monkeypatch.setattr(plume_rl.training.blocks, "validation_success", scoring)
     over = [*TINY, "replay.slice_len=8", "pretrain.episodes=8", "pretrain.bc_steps=300", "pretrain.critic_steps=10"]
     over += ["pretrain.expert_frames=256", "pretrain.only_successful=false", "pretrain.num_envs=4"]
     over += ["pretrain.dagger_rounds=1", "pretrain.dagger_frames=64", "pretrain.dagger_bc_steps=5"]
@@ -97,7 +105,9 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
     labels, actions = stored[EXPERT_ACTION_KEY].squeeze(-1), stored["action"].squeeze(-1)
     assert len(stored) == 64 + 256 and labels.abs().max() <= torch.pi
     assert (circular_distance(labels, actions) > 1e-3).any()
-    assert len(_metric(run_dir, "pretrain/dagger_success_rate")) == 1
+    # plain BC (round 0, scored 0.75 here) and the DAgger round (0.25) were validated; RL starts from round 0's clone
+    assert _metric(run_dir, "pretrain/dagger_success_rate") == [0.75, 0.25]
+    assert not torch.equal(validated[0], validated[1]) and torch.equal(validated[2], validated[0])
     # behaviour cloning lowered the BC loss
     rows = [line.split(",") for line in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
     bc = [float(v) for _, k, v in rows if k == "pretrain/loss_bc"]
