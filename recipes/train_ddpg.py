@@ -21,6 +21,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 
+from plume_rl.models import make_primers
 from plume_rl.policies.registry import resolve_policy
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
 from plume_rl.training.blocks import (
@@ -35,6 +36,7 @@ from plume_rl.training.blocks import (
     training_env,
 )
 from plume_rl.training.cloning import BehaviourCloning
+from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
 from plume_rl.training.replay import (
     TrajectoryIds,
@@ -238,13 +240,27 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     if expert is not None and expert_rb is None:
         refresh_expert()  # on resume
 
-    # ---- Collector: batched env, exploration policy, the remaining frame budget
+    # ---- Collector: batched env, exploration policy, the remaining frame budget (collector.workers processes or
+    # Ray actors, each with a batched env of its own and a copy of the policy)
     remaining = cfg.collector.total_frames - counters["frames"]
     collector = None
     if remaining > 0:
-        collector = Collector(
+        collector = make_collector(
             env,
             policy,
+            worker_env=WorkerEnv(
+                cfg.scenario,
+                cfg.env.num_envs,
+                seed=seed,
+                device=cfg.device,
+                history=cfg.env.history,
+                window=cfg.env.window,
+                overrides=cfg.env.training_overrides(),
+                primers=tuple(make_primers(actor, critic)),
+            ),
+            workers=cfg.collector.workers,
+            backend=cfg.collector.backend,
+            generator=env.base_env.rng,
             frames_per_batch=cfg.collector.frames_per_batch,
             total_frames=remaining,
             init_random_frames=max(0, cfg.collector.init_random_frames - counters["frames"]),
@@ -260,7 +276,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     )
     t_loop = time.perf_counter()
     frames_at_loop = counters["frames"]
-    for data in collector or []:
+    for data in merged_batches(collector) if collector is not None else ():
         t0 = time.perf_counter()
         # finished episodes of this batch, in the order they ended
         rows = finished_episodes(data, sc.dt, first_episode=counters["episodes"])
@@ -281,6 +297,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
                 for k, v in learner.update(sample(counters["frames"]), update_actor=actor_too, bc_weight=w_bc).items():
                     losses.setdefault(k, []).append(v)
                 counters["updates"] += 1
+        collector.update_policy_weights_()  # new weights and noise scale to the workers' copies of the policy
         counters["batches"] += 1
         success = sum(recent) / len(recent) if recent else float("nan")
         metrics = {f"train/{k}": sum(v) / len(v) for k, v in losses.items()}

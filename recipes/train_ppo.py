@@ -26,7 +26,6 @@ import pathlib
 import time
 
 import torch
-from torchrl.collectors import Collector
 from torchrl.modules import set_recurrent_mode
 
 from plume_rl.models import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
@@ -41,6 +40,7 @@ from plume_rl.training.blocks import (
     training_env,
 )
 from plume_rl.training.cloning import BehaviourCloning
+from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.config import RecipeConfig
 from plume_rl.training.losses import ppo_loss
 
@@ -194,13 +194,26 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         if cfg.eval.every_frames:  # the clone alone: a keep_best candidate too
             logger.log({"pretrain/success_rate": keeper(actor)}, step=0)
 
-    # ---- collector: the env already carries InitTracker and the primers --------------------------------------
-    collector = Collector(
+    # ---- collector: the env already carries InitTracker and the primers (collector.workers processes or Ray
+    # actors: each builds an env of its own with the same primers and runs a copy of the actor) --------------
+    collector = make_collector(
         env,
         actor,
+        worker_env=WorkerEnv(
+            cfg.scenario,
+            cfg.env.num_envs,
+            seed=seed,
+            device=cfg.device,
+            history=cfg.env.history,
+            window=cfg.env.window,
+            overrides=cfg.env.training_overrides(),
+            primers=tuple(make_primers(actor, value)) if cfg.recurrent else (),
+        ),
+        workers=cfg.collector.workers,
+        backend=cfg.collector.backend,
+        generator=base_env.rng,
         frames_per_batch=cfg.collector.frames_per_batch,
         total_frames=-1,  # the loop below stops on cfg.collector.total_frames (counted across resumes)
-        auto_register_policy_transforms=False,
     )
 
     # ---- training loop: stop on the frame budget (the time limit is a safety cap) -----------------------------
@@ -211,7 +224,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     frames_at_start = frames
     t_batch = start
     next_eval = cfg.eval.every_frames * (frames // cfg.eval.every_frames + 1) if cfg.eval.every_frames else 0
-    for data in collector if frames < cfg.collector.total_frames else ():
+    for data in merged_batches(collector) if frames < cfg.collector.total_frames else ():
         n = data.numel()
         frames += n
 

@@ -5,9 +5,9 @@ import json
 
 import pytest
 import torch
-import torchrl.collectors
 
 import plume_rl.training.blocks
+import plume_rl.training.collection
 import plume_rl.training.replay
 from plume_rl.cli import main
 from plume_rl.demos import TRAJ_KEY
@@ -152,7 +152,7 @@ class _Killed(RuntimeError):
 
 
 def test_resume_after_a_kill_continues_the_run(tmp_path, monkeypatch):
-    real = torchrl.collectors.Collector
+    real = plume_rl.training.collection.Collector
 
     class DyingCollector(real):
         def __iter__(self):
@@ -161,14 +161,14 @@ def test_resume_after_a_kill_continues_the_run(tmp_path, monkeypatch):
                     raise _Killed("killed")
                 yield batch
 
-    monkeypatch.setattr(torchrl.collectors, "Collector", DyingCollector)
+    monkeypatch.setattr(plume_rl.training.collection, "Collector", DyingCollector)
     over = [*TINY, "replay.slice_len=8", "collector.total_frames=512"]
     with pytest.raises(_Killed):
         train("lstm_ddpg", over, root=tmp_path)
     run_dir = tmp_path / "lstm_ddpg"
     assert Checkpointer(run_dir).last_step() == 192 and not (run_dir / "policy.pt").exists()
     episodes_before = len(read_training_log(run_dir / "episodes.csv").success)
-    monkeypatch.setattr(torchrl.collectors, "Collector", real)
+    monkeypatch.setattr(plume_rl.training.collection, "Collector", real)
     run_dir2, _ = train(resume=run_dir)
     assert run_dir2 == run_dir
     state = Checkpointer(run_dir).load_last()

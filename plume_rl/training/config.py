@@ -13,6 +13,7 @@ batches of 32 episodes; actor LSTM with two hidden layers, critic LSTM with thre
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 from dataclasses import dataclass, field
@@ -209,6 +210,11 @@ class CollectorConfig:
         time_budget_min: Safety cap on the wall-clock time (minutes); 0 for none.
         init_random_frames: Frames collected with random actions before learning starts (DDPG).
         checkpoint_every: Collected batches between checkpoints (and one at the end).
+        workers: Collector processes (``backend: local``) or Ray actors (``backend: ray``), each stepping a batched
+            env of ``env.num_envs`` vehicles; 1 with ``local`` steps the env in the training process
+            (:mod:`plume_rl.training.collection`).
+        backend: ``local`` (TorchRL's ``Collector`` / ``MultiSyncCollector``) or ``ray`` (``RayCollector``, one
+            CPU per actor; needs the ``scale`` extra).
     """
 
     frames_per_batch: int = 1024
@@ -216,6 +222,8 @@ class CollectorConfig:
     time_budget_min: float = 0.0
     init_random_frames: int = 0
     checkpoint_every: int = 10
+    workers: int = 1
+    backend: str = "local"
 
     def __post_init__(self) -> None:
         _positive("frames_per_batch", self.frames_per_batch)
@@ -223,6 +231,11 @@ class CollectorConfig:
         _non_negative("time_budget_min", self.time_budget_min)
         _non_negative("init_random_frames", self.init_random_frames)
         _positive("checkpoint_every", self.checkpoint_every)
+        _positive("workers", self.workers)
+        if self.backend not in ("local", "ray"):
+            raise ValueError(f"backend must be 'local' or 'ray', got {self.backend!r}")
+        if self.backend == "ray" and importlib.util.find_spec("ray") is None:
+            raise ValueError("backend 'ray' needs ray: pip install 'plume-rl[scale]'")
 
 
 @dataclass(frozen=True)
@@ -418,6 +431,12 @@ class RecipeConfig:
             raise ValueError(
                 f"pretrain.num_envs ({self.pretrain.num_envs}) must be a multiple of env.vehicles_per_plume ({k}): "
                 "the demonstrations are collected in the training env"
+            )
+        batch, n = self.collector.frames_per_batch, self.collector.workers
+        if (n > 1 or self.collector.backend == "ray") and batch % (n * self.env.num_envs):
+            raise ValueError(
+                f"collector.frames_per_batch ({batch}) must be a multiple of collector.workers ({n}) times "
+                f"env.num_envs ({self.env.num_envs}): every worker steps a batched env of env.num_envs vehicles"
             )
         if self.algorithm in ("ddpg", "lstm_ddpg") and self.optim.batch_size > self.replay.capacity:
             raise ValueError(

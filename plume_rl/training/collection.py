@@ -1,0 +1,185 @@
+"""Data collection for every recipe: one process, N local processes or N Ray actors (``collector.workers``/``backend``).
+
+* ``workers: 1``, ``backend: local`` (the default): TorchRL's :class:`~torchrl.collectors.Collector` steps the
+  recipe's own batched env in the training process.
+* ``workers: N > 1``, ``backend: local``: :class:`~torchrl.collectors.MultiSyncCollector` runs N processes, each
+  with a batched env of ``env.num_envs`` vehicles built by :class:`WorkerEnv`; each yields
+  ``frames_per_batch / N`` frames of every batch.
+* ``backend: ray``: :class:`~torchrl.collectors.distributed.RayCollector` runs N Ray actors (one CPU each) on the
+  Ray cluster the process is connected to, or on one it starts (``RAY_ADDRESS`` picks a cluster, as for
+  ``ray.init``).
+
+Every worker's policy is a copy of the training policy; :meth:`update_policy_weights_` after the updates sends the
+new weights and buffers to the workers: the networks and the exploration module's annealed noise scale alike.
+Per-row state outside the tensordict (the DAgger labeller's expert) lives in each worker's copy. The workers' env
+seeds are drawn from the training env's generator, which the checkpoint holds, so a resumed run draws new ones
+(its workers start fresh episodes; the workers' own generators are not checkpointed).
+
+:func:`merged_batches` turns the workers' ``[N, B, T]`` batches into the ``[N * B, T]`` batches a single collector
+yields, with trajectory ids that stay distinct across workers (Ray's actors count theirs from 0 each).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from collections.abc import Iterator, Mapping
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
+from torchrl.envs import EnvBase, Transform
+
+from plume_rl.evaluation import check_training_seed
+from plume_rl.training.blocks import training_env
+
+__all__ = ["BACKENDS", "WorkerEnv", "make_collector", "merged_batches"]
+
+#: The values of ``collector.backend``.
+BACKENDS: tuple[str, ...] = ("local", "ray")
+
+_TRAJ = ("collector", "traj_ids")
+
+
+@dataclasses.dataclass(frozen=True)
+class WorkerEnv:
+    """A picklable recipe for one collector worker's env: the training env plus the networks' recurrent primers.
+
+    Calling it builds what :func:`plume_rl.training.blocks.training_env` builds, then appends a fresh copy of each
+    primer, so the worker's env carries the recurrent states exactly as the training env does.
+
+    Attributes:
+        scenario: Scenario name or YAML path.
+        num_envs: Vehicles in the worker's batched env.
+        seed: The worker env's seed (a training seed, below the evaluation seeds).
+        device: Torch device.
+        history: ``(o, a)`` pairs in the observation stack (MLP recipes).
+        window: Steps of the detection window.
+        overrides: Scenario overrides of the training env.
+        primers: The ``TensorDictPrimer`` transforms of the recurrent networks (:func:`plume_rl.models.make_primers`).
+    """
+
+    scenario: str
+    num_envs: int
+    seed: int
+    device: str = "cpu"
+    history: int = 0
+    window: int = 5
+    overrides: Mapping[str, Any] | None = None
+    primers: tuple[Transform, ...] = ()
+
+    def __call__(self) -> EnvBase:
+        """Builds the worker's env."""
+        env = training_env(
+            self.scenario,
+            self.num_envs,
+            seed=self.seed,
+            device=self.device,
+            history=self.history,
+            window=self.window,
+            overrides=self.overrides,
+        )
+        for primer in self.primers:
+            env.append_transform(primer.clone())
+        return env
+
+
+def make_collector(
+    env: EnvBase,
+    policy: torch.nn.Module,
+    *,
+    worker_env: WorkerEnv | None = None,
+    workers: int = 1,
+    backend: str = "local",
+    generator: torch.Generator | None = None,
+    frames_per_batch: int,
+    total_frames: int,
+    init_random_frames: int = 0,
+) -> BaseCollector:
+    """The recipe's collector: ``env`` in this process, or ``workers`` processes / Ray actors of ``worker_env``.
+
+    Args:
+        env: The training env (used as is by the single-process collector).
+        policy: The collection policy (actor, critic trunk, exploration, ...).
+        worker_env: The workers' env recipe; its ``seed`` is replaced by one drawn for each worker.
+        workers: Collector processes (or Ray actors).
+        backend: ``"local"`` (torch multiprocessing) or ``"ray"``.
+        generator: Where the workers' env seeds are drawn from (the training env's, checkpointed).
+        frames_per_batch: Frames per batch over all workers (a multiple of ``workers``).
+        total_frames: Frames to collect (-1: until the caller stops).
+        init_random_frames: Frames with random actions first (over all workers).
+
+    Returns:
+        A TorchRL collector; iterate it through :func:`merged_batches`.
+
+    Raises:
+        ValueError: On an unknown backend, ``workers < 1``, a ``frames_per_batch`` the workers cannot share, or
+            workers without a ``worker_env``.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"collector backend must be one of {BACKENDS}, got {backend!r}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"collector workers must be an integer >= 1, got {workers!r}")
+    if workers == 1 and backend == "local":
+        return Collector(
+            env,
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=total_frames,
+            init_random_frames=init_random_frames,
+        )
+    if worker_env is None:
+        raise ValueError("collector workers need a worker_env to build their envs")
+    if frames_per_batch % workers:
+        raise ValueError(f"frames_per_batch ({frames_per_batch}) must be a multiple of the workers ({workers})")
+    seeds = torch.randint(0, 2**40, (workers,), generator=generator).tolist()
+    fns = [dataclasses.replace(worker_env, seed=check_training_seed(int(s))) for s in seeds]
+    if backend == "local":
+        return MultiSyncCollector(
+            fns,
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=total_frames,
+            init_random_frames=init_random_frames // workers,  # each worker counts its own
+            num_threads=torch.get_num_threads(),  # the learner keeps its threads; each worker runs on one
+            cat_results="stack",
+        )
+    from torchrl.collectors.distributed import RayCollector
+
+    collector = RayCollector(
+        fns,
+        policy,
+        collector_class=_RayWorker,
+        frames_per_batch=frames_per_batch,
+        total_frames=total_frames if total_frames >= 0 else sys.maxsize,  # 0.14.1 stops at once on -1 ("forever")
+        init_random_frames=init_random_frames,  # RayCollector shares it among the actors
+        num_collectors=workers,
+        sync=True,
+        remote_configs={"num_cpus": 1, "num_gpus": 0},
+        ray_init_config={"include_dashboard": False},
+    )
+    collector.update_policy_weights_()  # connects the weight sync before the first batch
+    return collector
+
+
+class _RayWorker(Collector):
+    """The collector each Ray actor runs; a one-line repr, which Ray prints before every line the actor logs."""
+
+    def __repr__(self) -> str:
+        return "plume-rl collector"
+
+
+def merged_batches(collector: BaseCollector) -> Iterator[TensorDictBase]:
+    """Iterates ``collector``, merging the workers' ``[N, B, T]`` batches into ``[N * B, T]``.
+
+    Trajectory ids (``("collector", "traj_ids")``) become ``id * N + worker``: distinct across workers, whichever
+    way the collector counted them. A single collector's ``[B, T]`` batches pass through unchanged.
+    """
+    for data in collector:
+        if data.ndim == 3:
+            n = data.shape[0]
+            worker = torch.arange(n, device=data.device).view(n, 1, 1)
+            data.set(_TRAJ, data.get(_TRAJ) * n + worker)
+            data = data.reshape(-1, data.shape[-1])
+        yield data
