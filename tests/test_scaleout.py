@@ -109,6 +109,11 @@ def test_bad_input_stops_a_sweep_before_any_folder_or_trial(tmp_path):
     assert main(["sweep", "--resume", str(tmp_path / "s3")]) == 2
     assert main(["sweep", "ddpg", "--cpus-per-trial", "999", "--out", str(tmp_path / "s3")]) == 2
     assert not (tmp_path / "s3").exists()
+    # each trial would start 2 Ray collector actors beside its own CPU: 3 CPUs, on a 2-CPU instance
+    actors = SweepSpec("ddpg", (0,), ("collector.workers=2", "collector.backend=ray"))
+    with pytest.raises(SweepError, match=r"--cpus-per-trial 1 plus 2 Ray collector actors .* needs 3 CPUs"):
+        run_sweep(actors, tmp_path / "s4", num_cpus=2)
+    assert not (tmp_path / "s4").exists()
 
 
 # -------------------------------------------------------------------------------------------------------- reports

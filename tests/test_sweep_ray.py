@@ -79,6 +79,16 @@ def test_a_failing_trial_does_not_stop_the_others(local_ray, tmp_path):
     assert "| pretrain.demos=null | 0 |" in files["markdown"].read_text()
 
 
+def test_a_trial_collecting_on_ray_actors_gets_their_cpus(local_ray, tmp_path):
+    # the trial's RayCollector actor runs in the trial's placement group, which holds one more CPU for it (1 + 1 on
+    # this 2-CPU instance); without that bundle, Tune refuses to start the actor and the trial fails
+    spec = SweepSpec("ddpg", (0,), (*TINY, "collector.backend=ray"))
+    outcome, _ = run_sweep(spec, tmp_path / "sweep", num_cpus=2)
+    assert not outcome.failed and list(outcome.finished) == ["ddpg/seed0"]
+    run = outcome.finished["ddpg/seed0"]
+    assert json.loads((run / "training.json").read_text())["frames"] == 128
+
+
 def _sweep_cli(*args):
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "plume_rl.cli", "sweep", *args]

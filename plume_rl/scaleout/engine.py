@@ -14,6 +14,7 @@ On a cluster every node must see ``DIR`` at the same path (a shared file system)
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import socket
@@ -25,7 +26,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-from plume_rl.scaleout.spec import SweepError, SweepSpec, Trial
+from plume_rl.scaleout.spec import SweepError, SweepSpec, Trial, ray_actors
 
 __all__ = [
     "SweepOutcome",
@@ -101,17 +102,30 @@ def trial_resources(jobs: int, address: str | None = None) -> tuple[int, int | N
     return cpus, None if address is not None else cpus * jobs
 
 
-def check_resources(cpus_per_trial: int, address: str | None = None, num_cpus: int | None = None) -> None:
+def check_resources(
+    cpus_per_trial: int, address: str | None = None, num_cpus: int | None = None, actors: int = 0
+) -> None:
     """Checks that a trial's CPUs can be had: an integer >= 1, and no more than a local instance has.
 
+    Args:
+        cpus_per_trial: The CPUs of the trial's training process.
+        address: A cluster's address (its CPUs are not checked here), or ``None`` for a local instance.
+        num_cpus: The local instance's CPUs (default: this machine's).
+        actors: The most Ray collector actors a trial starts (one CPU each, :func:`~plume_rl.scaleout.spec.ray_actors`).
+
     Raises:
-        SweepError: Naming ``--cpus-per-trial`` and its value.
+        SweepError: Naming ``--cpus-per-trial`` and its value (and the actors), before anything runs: Tune would
+            wait for the CPUs forever.
     """
     if isinstance(cpus_per_trial, bool) or not isinstance(cpus_per_trial, int) or cpus_per_trial < 1:
         raise SweepError(f"--cpus-per-trial must be an integer >= 1, got {cpus_per_trial!r}")
     local_cpus = num_cpus or os.cpu_count() or 1
-    if address is None and cpus_per_trial > local_cpus:
-        raise SweepError(f"--cpus-per-trial {cpus_per_trial}: this machine has {local_cpus} CPUs for Ray")
+    if address is None and cpus_per_trial + actors > local_cpus:
+        with_actors = f" plus {actors} Ray collector actors (collector.backend=ray)" if actors else ""
+        raise SweepError(
+            f"--cpus-per-trial {cpus_per_trial}{with_actors}: a trial needs {cpus_per_trial + actors} CPUs; "
+            f"this machine has {local_cpus} CPUs for Ray"
+        )
 
 
 def finished_run(root: Path) -> Path | None:
@@ -155,8 +169,16 @@ def _train_trial(trial: Trial, sweep_dir: Path, threads: int) -> dict[str, Any]:
 def _tune_trainable(config: dict[str, Any]) -> None:
     from ray import tune
 
-    trial = Trial(**{**config["trial"], "overrides": tuple(config["trial"]["overrides"])})
+    job = config["job"]
+    trial = Trial(**{**job["trial"], "overrides": tuple(job["trial"]["overrides"])})
     tune.report(_train_trial(trial, Path(config["sweep_dir"]), int(config["threads"])))
+
+
+def _trial_bundles(config: dict[str, Any], *, cpus: int) -> Any:
+    """A trial's placement group: its training process, then one CPU for each Ray collector actor it starts."""
+    from ray import tune
+
+    return tune.PlacementGroupFactory([{"CPU": cpus}] + [{"CPU": 1}] * int(config["job"]["actors"]))
 
 
 def _import_tune() -> Any:
@@ -188,11 +210,11 @@ def _fit(tune: Any, pending: Sequence[Trial], out: Path, cpus_per_trial: int) ->
     """One Ray Tune experiment over ``pending`` (``DIR/tune/attempt-<n>``); returns its ``ResultGrid``."""
     attempt = 1 + sum(1 for _ in (out / TUNE_DIR).glob("attempt-*")) if (out / TUNE_DIR).is_dir() else 1
     tuner = tune.Tuner(
-        tune.with_resources(_tune_trainable, {"cpu": cpus_per_trial}),
+        tune.with_resources(_tune_trainable, functools.partial(_trial_bundles, cpus=cpus_per_trial)),
         param_space={
             "sweep_dir": str(out),
             "threads": cpus_per_trial,
-            "trial": tune.grid_search([asdict(t) for t in pending]),
+            "job": tune.grid_search([{"trial": asdict(t), "actors": ray_actors(t)} for t in pending]),
         },
         run_config=tune.RunConfig(
             name=f"attempt-{attempt}",
@@ -228,7 +250,8 @@ def run_trials(
     Returns:
         The outcome; a failed trial is in ``failed`` and did not stop the others.
     """
-    check_resources(cpus_per_trial, address, num_cpus)
+    actors = max((ray_actors(t) for t in trials), default=0)
+    check_resources(cpus_per_trial, address, num_cpus, actors=actors)
     ids = [t.trial_id for t in trials]
     if len(set(ids)) != len(ids):
         raise SweepError(f"two trials share an id: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
@@ -258,7 +281,7 @@ def run_trials(
             ray.shutdown()
     trial_s = 0.0
     for result in grid:
-        trial_id = Trial(**{**result.config["trial"], "overrides": ()}).trial_id
+        trial_id = Trial(**{**result.config["job"]["trial"], "overrides": ()}).trial_id
         if result.error is not None:
             outcome.failed[trial_id] = f"{type(result.error).__name__}: {result.error}".strip()
         else:
@@ -268,7 +291,7 @@ def run_trials(
     ran = len(pending) - len(outcome.failed)
     if ran:
         # trials run side by side: the wall time they did not explain, shared out over them
-        slots = max(1, min(len(pending), int((num_cpus or os.cpu_count() or 1) // cpus_per_trial)))
+        slots = max(1, min(len(pending), int((num_cpus or os.cpu_count() or 1) // (cpus_per_trial + actors))))
         outcome.overhead_s = max(0.0, outcome.wall_s - trial_s / slots) / ran
     return outcome
 
@@ -312,7 +335,7 @@ def run_sweep(
     elif out is not None and out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise SweepError(f"{out}: already exists and is not empty; give a new --out, or --resume {out}")
     spec.check()
-    check_resources(cpus_per_trial, address, num_cpus)
+    check_resources(cpus_per_trial, address, num_cpus, actors=max(ray_actors(t) for t in spec.trials()))
     check_address(address)
     if out is None:
         out = create_run_dir(Path(spec.recipe).stem, "runs/sweeps")

@@ -111,6 +111,14 @@ def check_trials(trials: list[Trial]) -> None:
             raise SweepError(f"{where}: {e}") from e
 
 
+def ray_actors(trial: Trial) -> int:
+    """The Ray actors a trial's collector starts: ``collector.workers`` with ``collector.backend: ray``, else 0."""
+    from plume_rl.training.config import load_recipe
+
+    collector = load_recipe(trial.recipe, list(trial.overrides)).collector
+    return collector.workers if collector.backend == "ray" else 0
+
+
 @dataclass(frozen=True)
 class SweepSpec:
     """A recipe trained on every seed × every grid point.
