@@ -181,3 +181,14 @@ def test_lstm_ppo_recipe_on_two_ray_actors(tmp_path, monkeypatch):
     assert summary["training"]["frames"] == 256 and summary["episodes"] == 8
     rows = (run_dir / "episodes.csv").read_text().splitlines()[1:]
     assert len(rows) >= 8  # 2 actors x 4 vehicles x 32 steps: every 30-step episode ended at least once
+
+
+def test_a_run_with_two_collector_processes_is_reproducible(tmp_path):
+    # each worker's process is seeded (its exploration noise too): the same seed gives the same policy
+    over = [*TINY, "collector.workers=2"]
+    states = []
+    for name in ("a", "b"):
+        run_dir, _ = train("lstm_ddpg", over, root=tmp_path / name)
+        states.append(torch.load(run_dir / "policy.pt", weights_only=False)["state_dict"])
+        assert (run_dir / "episodes.csv").read_text() == (tmp_path / "a" / "lstm_ddpg" / "episodes.csv").read_text()
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])

@@ -32,7 +32,7 @@ from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase, Transform
 
 from plume_rl.evaluation import check_training_seed
-from plume_rl.training.blocks import training_env
+from plume_rl.training.blocks import seed_everything, training_env
 
 __all__ = ["BACKENDS", "WorkerEnv", "make_collector", "merged_batches"]
 
@@ -47,7 +47,9 @@ class WorkerEnv:
     """A picklable recipe for one collector worker's env: the training env plus the networks' recurrent primers.
 
     Calling it builds what :func:`plume_rl.training.blocks.training_env` builds, then appends a fresh copy of each
-    primer, so the worker's env carries the recurrent states exactly as the training env does.
+    primer, so the worker's env carries the recurrent states exactly as the training env does. The collectors call
+    it once in each worker's process, which it also seeds (``random``, numpy, torch: the exploration noise) with
+    ``seed``, so that a run with workers is reproducible.
 
     Attributes:
         scenario: Scenario name or YAML path.
@@ -70,7 +72,8 @@ class WorkerEnv:
     primers: tuple[Transform, ...] = ()
 
     def __call__(self) -> EnvBase:
-        """Builds the worker's env."""
+        """Seeds this (worker) process and builds the worker's env."""
+        seed_everything(self.seed)
         env = training_env(
             self.scenario,
             self.num_envs,
