@@ -7,7 +7,7 @@
   ``frames_per_batch / N`` frames of every batch.
 * ``backend: ray``: :class:`~torchrl.collectors.distributed.RayCollector` runs N Ray actors (one CPU each) on the
   Ray cluster the process is connected to, or on one it starts (``RAY_ADDRESS`` picks a cluster, as for
-  ``ray.init``).
+  ``ray.init``; a local instance declares at least N CPUs, so that N actors start on fewer cores).
 
 Every worker's policy is a copy of the training policy; :meth:`update_policy_weights_` after the updates sends the
 new weights and buffers to the workers: the networks and the exploration module's annealed noise scale alike.
@@ -22,6 +22,7 @@ yields, with trajectory ids that stay distinct across workers (Ray's actors coun
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 from collections.abc import Iterator, Mapping
 from typing import Any
@@ -148,8 +149,12 @@ def make_collector(
             num_threads=torch.get_num_threads(),  # the learner keeps its threads; each worker runs on one
             cat_results="stack",
         )
+    import ray
     from torchrl.collectors.distributed import RayCollector
 
+    ray_init: dict[str, Any] = {"include_dashboard": False}
+    if not ray.is_initialized() and not os.environ.get("RAY_ADDRESS"):  # a local instance of the collector's own:
+        ray_init["num_cpus"] = max(os.cpu_count() or 1, workers)  # a CPU per actor, if need be more than the cores
     collector = RayCollector(
         fns,
         policy,
@@ -160,7 +165,7 @@ def make_collector(
         num_collectors=workers,
         sync=True,
         remote_configs={"num_cpus": 1, "num_gpus": 0},
-        ray_init_config={"include_dashboard": False},
+        ray_init_config=ray_init,
     )
     collector.update_policy_weights_()  # connects the weight sync before the first batch
     return collector
