@@ -34,11 +34,9 @@ from torchrl.envs import EnvBase, Transform
 
 from plume_rl.evaluation import check_training_seed
 from plume_rl.training.blocks import seed_everything, training_env
+from plume_rl.training.config import COLLECTOR_BACKENDS
 
-__all__ = ["BACKENDS", "WorkerEnv", "make_collector", "merged_batches"]
-
-#: The values of ``collector.backend``.
-BACKENDS: tuple[str, ...] = ("local", "ray")
+__all__ = ["WorkerEnv", "make_collector", "merged_batches"]
 
 _TRAJ = ("collector", "traj_ids")
 
@@ -121,8 +119,8 @@ def make_collector(
         ValueError: On an unknown backend, ``workers < 1``, a ``frames_per_batch`` the workers cannot share, or
             workers without a ``worker_env``.
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"collector backend must be one of {BACKENDS}, got {backend!r}")
+    if backend not in COLLECTOR_BACKENDS:
+        raise ValueError(f"collector backend must be one of {COLLECTOR_BACKENDS}, got {backend!r}")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"collector workers must be an integer >= 1, got {workers!r}")
     if workers == 1 and backend == "local":

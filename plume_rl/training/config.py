@@ -24,6 +24,7 @@ from plume_rl.config import ConfigError, from_dict, load_yaml, merge, parse_over
 
 __all__ = [
     "ALGORITHMS",
+    "COLLECTOR_BACKENDS",
     "UNUSED_KEYS",
     "CollectorConfig",
     "EnvConfig",
@@ -41,6 +42,9 @@ __all__ = [
 
 #: Algorithms a recipe can name.
 ALGORITHMS: tuple[str, ...] = ("ddpg", "lstm_ddpg", "ppo", "lstm_ppo")
+
+#: Values of ``collector.backend`` (:mod:`plume_rl.training.collection`).
+COLLECTOR_BACKENDS: tuple[str, ...] = ("local", "ray")
 
 
 def _positive(name: str, value: float) -> None:
@@ -232,8 +236,8 @@ class CollectorConfig:
         _non_negative("init_random_frames", self.init_random_frames)
         _positive("checkpoint_every", self.checkpoint_every)
         _positive("workers", self.workers)
-        if self.backend not in ("local", "ray"):
-            raise ValueError(f"backend must be 'local' or 'ray', got {self.backend!r}")
+        if self.backend not in COLLECTOR_BACKENDS:
+            raise ValueError(f"backend must be {' or '.join(map(repr, COLLECTOR_BACKENDS))}, got {self.backend!r}")
         if self.backend == "ray" and importlib.util.find_spec("ray") is None:
             raise ValueError("backend 'ray' needs ray: pip install 'plume-rl[scale]'")
 
