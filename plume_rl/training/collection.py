@@ -32,7 +32,6 @@ from tensordict import TensorDictBase
 from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase, Transform
 
-from plume_rl.evaluation import check_training_seed
 from plume_rl.training.blocks import seed_everything, training_env
 from plume_rl.training.config import COLLECTOR_BACKENDS
 
@@ -136,7 +135,7 @@ def make_collector(
     if frames_per_batch % workers:
         raise ValueError(f"frames_per_batch ({frames_per_batch}) must be a multiple of the workers ({workers})")
     seeds = torch.randint(0, 2**40, (workers,), generator=generator).tolist()
-    fns = [dataclasses.replace(worker_env, seed=check_training_seed(int(s))) for s in seeds]
+    fns = [dataclasses.replace(worker_env, seed=int(s)) for s in seeds]  # below 2**40: training seeds
     if backend == "local":
         return MultiSyncCollector(
             fns,
