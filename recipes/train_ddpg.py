@@ -23,7 +23,7 @@ from torchrl.collectors import Collector
 
 from plume_rl.models import make_primers
 from plume_rl.policies.registry import resolve_policy
-from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
+from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes
 from plume_rl.training.blocks import (
     BestByValidation,
     ddpg_networks,
@@ -45,6 +45,7 @@ from plume_rl.training.replay import (
     sample_batch,
 )
 from plume_rl.training.td3 import TD3Learner
+from plume_rl.viz.figures import plot_learning_curve
 
 
 def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a recipe reads top to bottom)

@@ -29,7 +29,7 @@ import torch
 from torchrl.modules import set_recurrent_mode
 
 from plume_rl.models import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
-from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
+from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes
 from plume_rl.training.blocks import (
     BestByValidation,
     expert_data,
@@ -43,6 +43,7 @@ from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.config import RecipeConfig
 from plume_rl.training.losses import ppo_loss
+from plume_rl.viz.figures import plot_learning_curve
 
 
 def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> dict:  # noqa: C901 (one flat script)

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from plume_rl.files import atomic_write
 from plume_rl.physics.grid import Rect, bilinear
 
 __all__ = ["RecordedFlow", "RecordedPlume", "Recording", "load_recording", "save_recording"]
@@ -174,11 +175,10 @@ def save_recording(path: str | os.PathLike, recording: Recording) -> Path:
         raise ValueError("save_recording needs a full recording (c and source)")
     if path.exists():
         raise FileExistsError(f"{path} exists; refusing to overwrite it")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-    try:
-        np.savez_compressed(
-            tmp,
+    return atomic_write(
+        path,
+        lambda f: np.savez_compressed(
+            f,
             c=recording.c,
             u=recording.u,
             v=recording.v,
@@ -186,18 +186,9 @@ def save_recording(path: str | os.PathLike, recording: Recording) -> Path:
             spacing=np.asarray(recording.spacing),
             dt=np.asarray(recording.dt),
             source=np.asarray(recording.source),
-        )
-        try:
-            os.link(tmp, path)  # atomic and never overwrites, even if another writer got there first
-        except FileExistsError:
-            raise FileExistsError(f"{path} exists; refusing to overwrite it") from None
-        except OSError:  # a file system without hard links
-            if path.exists():
-                raise FileExistsError(f"{path} exists; refusing to overwrite it") from None
-            os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+        ),
+        overwrite=False,
+    )
 
 
 def _interpolate_in_time(field: torch.Tensor, t: torch.Tensor, dt: float) -> torch.Tensor:

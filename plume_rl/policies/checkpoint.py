@@ -24,14 +24,13 @@ from __future__ import annotations
 import importlib
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 from tensordict.nn import TensorDictModuleBase
 
-from plume_rl.files import default_file_mode
+from plume_rl.files import atomic_write
 
 __all__ = ["POLICY_FORMAT", "POLICY_VERSION", "PolicyFileError", "load_policy", "save_policy"]
 
@@ -133,19 +132,7 @@ def save_policy(
         "metadata": dict(metadata),
         "state_dict": state,
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(data, f)
-        os.chmod(tmp, default_file_mode())
-        if path.exists():  # appeared while writing
-            raise FileExistsError(f"{path} exists; refusing to overwrite it")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda f: torch.save(data, f), overwrite=False)
 
 
 def _check_state(module: TensorDictModuleBase, state: dict[str, torch.Tensor], path: Path) -> None:

@@ -281,7 +281,7 @@ def markdown(summaries: Sequence[ConfigSummary]) -> str:
 def _curves_png(summaries: Sequence[ConfigSummary], out: Path) -> Path:
     """Every seed's moving training success, with the seeds' median and interquartile band, one panel per config."""
     from plume_rl.evaluation import read_training_log
-    from plume_rl.runs import _moving_average
+    from plume_rl.evaluation.metrics import moving_average
     from plume_rl.viz.figures import _figure, _save
 
     fig, axes = _figure(len(summaries), 1, (7.5, 2.6 * len(summaries) + 0.6))
@@ -294,7 +294,7 @@ def _curves_png(summaries: Sequence[ConfigSummary], out: Path) -> Path:
             success = np.asarray(read_training_log(log_path).success, dtype=float)
             if not len(success):
                 continue
-            curve = 100 * _moving_average(success, CURVE_WINDOW)
+            curve = 100 * moving_average(success, CURVE_WINDOW)
             curves.append(curve)
             ax.plot(np.arange(1, len(curve) + 1), curve, lw=0.8, alpha=0.55, label=f"seed {seed}")
         if len(curves) > 1:
@@ -339,7 +339,7 @@ def write_report(results: Sequence[RunResult], out_dir: str | os.PathLike) -> di
         FileExistsError: If ``out_dir`` holds a ``report.md``, ``report.json`` or ``learning_curves.png`` that is not
             an earlier report of plume-rl's.
     """
-    from plume_rl.runs import _atomic_write_text
+    from plume_rl.files import atomic_write_text
 
     if not results:
         raise ValueError("no runs to report")
@@ -352,7 +352,7 @@ def write_report(results: Sequence[RunResult], out_dir: str | os.PathLike) -> di
         "runs": [{**asdict(r), "run_dir": str(r.run_dir)} for r in results],
     }
     return {
-        "markdown": _atomic_write_text(out / "report.md", markdown(summaries)),
-        "json": _atomic_write_text(out / "report.json", json.dumps(data, indent=1) + "\n"),
+        "markdown": atomic_write_text(out / "report.md", markdown(summaries)),
+        "json": atomic_write_text(out / "report.json", json.dumps(data, indent=1) + "\n"),
         "png": _curves_png(summaries, out / "learning_curves.png"),
     }

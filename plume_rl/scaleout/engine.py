@@ -351,8 +351,8 @@ def run_sweep(
 
 
 def _write_failures(out: Path, outcome: SweepOutcome) -> None:
-    from plume_rl.runs import _atomic_write_text
+    from plume_rl.files import atomic_write_text
 
     path = out / "failures.json"
     if outcome.failed or path.exists():
-        _atomic_write_text(path, json.dumps(outcome.failed, indent=1) + "\n")
+        atomic_write_text(path, json.dumps(outcome.failed, indent=1) + "\n")

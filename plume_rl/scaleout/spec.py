@@ -171,10 +171,10 @@ class SweepSpec:
     # ------------------------------------------------------------------ file
     def save(self, sweep_dir: str | os.PathLike) -> Path:
         """Writes the spec to ``sweep_dir/sweep.json`` (atomically)."""
-        from plume_rl.runs import _atomic_write_text
+        from plume_rl.files import atomic_write_text
 
         data = {"format": SPEC_FORMAT, **asdict(self)}
-        return _atomic_write_text(Path(sweep_dir) / SPEC_FILE, json.dumps(data, indent=1) + "\n")
+        return atomic_write_text(Path(sweep_dir) / SPEC_FILE, json.dumps(data, indent=1) + "\n")
 
     @classmethod
     def load(cls, sweep_dir: str | os.PathLike) -> SweepSpec:

@@ -69,7 +69,8 @@ def train(
         ``(run_dir, summary)``: the run folder and the final evaluation's summary; its ``training`` entry (frames,
         wall time, frames/s) is also written to ``RUN_DIR/training.json``.
     """
-    from plume_rl.runs import _atomic_write_text, create_run_dir, load_config, open_run_dir, save_config
+    from plume_rl.files import atomic_write_text
+    from plume_rl.runs import create_run_dir, load_config, open_run_dir, save_config
 
     if isinstance(rerun_episodes, bool) or not isinstance(rerun_episodes, int) or rerun_episodes < 0:
         raise ValueError(f"rerun_episodes must be an integer >= 0, got {rerun_episodes!r}")
@@ -102,5 +103,5 @@ def train(
             overrides=dict(cfg.env.overrides),
         )
     # last: a run folder with this file has finished (the sweeps' engine never runs it again)
-    _atomic_write_text(run_dir / TRAINING_FILE, json.dumps(summary.get("training") or {}, indent=1) + "\n")
+    atomic_write_text(run_dir / TRAINING_FILE, json.dumps(summary.get("training") or {}, indent=1) + "\n")
     return run_dir, summary

@@ -29,6 +29,7 @@ __all__ = [
     "PathRecorder",
     "learning_curves",
     "paper_figures",
+    "plot_learning_curve",
     "plume_shapes",
     "trajectory_figure",
 ]
@@ -48,9 +49,9 @@ def _figure(nrows: int, ncols: int, size: tuple[float, float]) -> tuple[Any, np.
 
 
 def _save(fig: Any, out: str | os.PathLike) -> Path:
-    from plume_rl.runs import _atomic_write
+    from plume_rl.files import atomic_write
 
-    return _atomic_write(Path(out), lambda f: fig.savefig(f, format="png", dpi=110))
+    return atomic_write(Path(out), lambda f: fig.savefig(f, format="png", dpi=110))
 
 
 def _field(model: Any, state: TensorDictBase, scenario: Any, n: int = 121) -> tuple[np.ndarray, list[float]]:
@@ -256,7 +257,7 @@ def learning_curves(
         FileNotFoundError: If a log does not exist.
     """
     from plume_rl.evaluation import read_training_log
-    from plume_rl.runs import _moving_average
+    from plume_rl.evaluation.metrics import moving_average
 
     if not logs:
         raise ValueError("give at least one training log")
@@ -271,11 +272,11 @@ def learning_curves(
         if not len(ep):
             continue
         reward = np.asarray(log.reward, dtype=float)
-        ax1.plot(ep, 100 * _moving_average(np.asarray(log.success, dtype=float), window), color=f"C{i}", label=label)
+        ax1.plot(ep, 100 * moving_average(np.asarray(log.success, dtype=float), window), color=f"C{i}", label=label)
         if len(logs) == 1:
             ax2.plot(ep, reward, color=f"C{i}", alpha=0.25, lw=0.8, label="episode")
         ax2.plot(
-            ep, _moving_average(reward, window), color=f"C{i}", label=label if len(logs) > 1 else f"mean of {window}"
+            ep, moving_average(reward, window), color=f"C{i}", label=label if len(logs) > 1 else f"mean of {window}"
         )
     ax1.set_ylabel(f"success rate (%, last {window})")
     ax1.set_ylim(-2, 102)
@@ -287,6 +288,23 @@ def learning_curves(
     ax2.legend(loc="lower right")
     ax1.set_title(title)
     return _save(fig, out)
+
+
+def plot_learning_curve(episodes_csv: str | os.PathLike, out_png: str | os.PathLike, *, window: int = 50) -> Path:
+    """Plots a training run's moving success rate and return against the episode number, as a PNG (atomically).
+
+    One run's :func:`learning_curves`, titled with the run folder's name.
+
+    Args:
+        episodes_csv: A training log (:func:`plume_rl.runs.logs.read_training_log`).
+        out_png: The image to write (replaced if it exists).
+        window: Moving-average window (episodes).
+
+    Returns:
+        ``out_png``.
+    """
+    name = Path(episodes_csv).parent.name or "training run"
+    return learning_curves({name: episodes_csv}, out=out_png, window=window, title=name)
 
 
 def paper_figures(
