@@ -1,0 +1,165 @@
+"""Run folders and their resolved configs.
+
+A training run lives in one folder (:func:`create_run_dir`, by default ``runs/train/<name>``, suffixed ``-1``,
+``-2``, ... if taken)::
+
+    config.yaml          the resolved config (save_config / load_config)
+    checkpoints/         plume_rl.runs.checkpoint.Checkpointer
+    metrics.csv          plume_rl.runs.logs.MetricLogger.log
+    episodes.csv         plume_rl.runs.logs.MetricLogger.log_episodes, read by plume_rl.runs.logs.read_training_log
+    tb/                  TensorBoard events
+
+A ``config.yaml`` is never replaced: saving the same config again (on resume) is a no-op, saving another is an error.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from dataclasses import is_dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from plume_rl.config import ConfigError, to_dict
+from plume_rl.files import atomic_write_text, safe_name
+
+__all__ = ["CONFIG_FILE", "create_run_dir", "load_config", "open_run_dir", "save_config"]
+
+#: The resolved config of a run, in its folder.
+CONFIG_FILE = "config.yaml"
+
+
+def create_run_dir(name: str, root: str | os.PathLike = "runs/train") -> Path:
+    """Creates a new, empty run folder ``root/<name>``, or ``root/<name>-1``, ``-2``, ... if taken.
+
+    Creation is race-safe: each candidate is created with ``mkdir(exist_ok=False)``, so two processes never get the
+    same folder.
+
+    Args:
+        name: Run name (characters other than letters, digits, ``.``, ``_`` and ``-`` become ``_``).
+        root: Parent folder (created if needed).
+
+    Returns:
+        The folder created.
+    """
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    base = safe_name(name)
+    i = 0
+    while True:
+        cand = root / (base if i == 0 else f"{base}-{i}")
+        try:
+            cand.mkdir(exist_ok=False)
+        except FileExistsError:
+            i += 1
+            continue
+        return cand
+
+
+def open_run_dir(path: str | os.PathLike) -> Path:
+    """An existing run folder, for resuming.
+
+    Args:
+        path: The run folder.
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        FileNotFoundError: If ``path`` is not a folder or holds no ``config.yaml`` (it is not a run).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"run folder not found: {path}")
+    if not (path / CONFIG_FILE).is_file():
+        raise FileNotFoundError(f"{path} is not a training run: it has no {CONFIG_FILE}")
+    return path
+
+
+def _plain(value: Any) -> Any:
+    """Nested dataclasses, mappings and sequences as plain dicts and lists, ready for ``yaml.safe_dump``."""
+    if is_dataclass(value) and not isinstance(value, type):
+        return _plain(to_dict(value))
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in list(a) + [k for k in b if k not in a]:
+            if k not in a or k not in b or a[k] != b[k]:
+                where = f"{prefix}.{k}" if prefix else str(k)
+                if k in a and k in b:
+                    return _first_difference(a[k], b[k], where)
+                return where
+    return prefix or "<root>"
+
+
+def save_config(run_dir: str | os.PathLike, config: Mapping[str, Any] | Any) -> Path:
+    """Writes a run's resolved config to ``run_dir/config.yaml`` (atomically).
+
+    An existing ``config.yaml`` is never replaced: saving the same config again (e.g. on resume) is a no-op, saving
+    a different one is an error.
+
+    Args:
+        run_dir: The run folder.
+        config: The resolved config: a mapping or a (nested) dataclass of plain values.
+
+    Returns:
+        The path of ``config.yaml``.
+
+    Raises:
+        ConfigError: If the config holds values YAML cannot represent, or ``config.yaml`` exists with a different
+            config (the message names the file and the first differing key).
+    """
+    path = Path(run_dir) / CONFIG_FILE
+    data = _plain(config)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config must be a mapping, got {type(config).__name__}")
+    try:
+        text = yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: config holds a value YAML cannot represent: {e}") from e
+    normalized = yaml.safe_load(text)
+    if path.exists():
+        existing = load_config(run_dir)
+        if existing != normalized:
+            key = _first_difference(existing, normalized)
+            raise ConfigError(f"{path} exists with a different config (first difference at '{key}'); not overwriting")
+        return path
+    return atomic_write_text(path, text)
+
+
+def load_config(run_dir: str | os.PathLike) -> dict[str, Any]:
+    """Reads a run's ``config.yaml``.
+
+    Args:
+        run_dir: The run folder.
+
+    Returns:
+        The config as a plain mapping.
+
+    Raises:
+        FileNotFoundError: If there is no ``config.yaml``.
+        ConfigError: If it is not valid YAML or not a mapping.
+    """
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}") from e
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
