@@ -12,11 +12,12 @@ import yaml
 from torchrl.envs.utils import check_env_specs
 
 from plume_rl import make_env
+from plume_rl.cli import main
 from plume_rl.config import ConfigError
+from plume_rl.envs.record import record, record_plume, simulate
 from plume_rl.envs.scenario import load_scenario
 from plume_rl.physics import Recording, load_recording, save_recording
 from plume_rl.policies import UpflowPolicy
-from plume_rl.record import main, record, record_plume, simulate
 
 # A short, cheap simulated plume: 'steady' with a short spin-up and a small filament ring.
 QUICK = {"plume": {"spin_up": 10.0, "max_age": 25.0}}
@@ -97,7 +98,7 @@ def test_recorded_frames_match_the_simulator():
 
 def test_record_command_line(tmp_path, capsys):
     out = tmp_path / "cli.npz"
-    argv = ["--scenario", "steady", "--steps", "3", "--grid", "5", "4", "--seed", "1", "--out", str(out)]
+    argv = ["record", "--scenario", "steady", "--steps", "3", "--grid", "5", "4", "--seed", "1", "--out", str(out)]
     assert main(argv) == 0
     assert "wrote" in capsys.readouterr().out
     rec = load_recording(out)

@@ -9,7 +9,6 @@ from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler, SliceSampler
 
-from plume_rl.runs import checkpoint as runs
 from plume_rl.config import ConfigError
 from plume_rl.evaluation import read_training_log
 from plume_rl.files import default_file_mode
@@ -25,6 +24,7 @@ from plume_rl.runs import (
     save_config,
     save_replay_buffer,
 )
+from plume_rl.runs import checkpoint as runs
 from plume_rl.viz.figures import plot_learning_curve
 
 

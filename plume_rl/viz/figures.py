@@ -56,7 +56,7 @@ def _save(fig: Any, out: str | os.PathLike) -> Path:
 
 def _field(model: Any, state: TensorDictBase, scenario: Any, n: int = 121) -> tuple[np.ndarray, list[float]]:
     """Noise-free concentration of plume 0 on an ``n × n`` grid over the region, and its imshow extent."""
-    from plume_rl.record import grid_points
+    from plume_rl.envs.record import grid_points
 
     pts = grid_points(scenario, (n, n))[0].unsqueeze(0)
     with torch.no_grad():
@@ -103,8 +103,8 @@ def plume_shapes(
     Raises:
         ValueError: If the scenario replays a recorded plume, or the moments are not increasing and positive.
     """
+    from plume_rl.envs.record import simulate
     from plume_rl.envs.scenario import load_scenario
-    from plume_rl.record import simulate
 
     sc = load_scenario(scenario, **(overrides or {}))
     if sc.plume.model != "filaments":

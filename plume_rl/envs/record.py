@@ -1,6 +1,6 @@
 """Record a simulated plume to a file that ``plume.model: recorded`` scenarios replay.
 
-    python -m plume_rl.record --scenario paper --steps 300 --grid 101 101 --seed 0 --out plume.npz
+    plume-rl record --scenario paper --steps 300 --grid 101 101 --seed 0 --out plume.npz
 
 One plume of the scenario is drawn (source, flow realisation) from ``seed`` and spun up; then the noise-free
 concentration and flow are sampled on a regular ``nx × ny`` grid over the scenario's region, once after the spin-up
@@ -10,10 +10,8 @@ format is described in :mod:`plume_rl.physics.recorded` and ``docs/recorded-plum
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +22,7 @@ from tensordict import TensorDict
 from plume_rl.envs.scenario import Scenario, build_plume_model, load_scenario
 from plume_rl.physics import PlumeModel, Recording, save_recording
 
-__all__ = ["add_arguments", "grid_points", "main", "record", "record_plume", "run", "simulate"]
+__all__ = ["grid_points", "record", "record_plume", "simulate"]
 
 # Largest points x filaments block evaluated at once (keeps memory near 100 MB for any grid size).
 _BLOCK = 1 << 22
@@ -193,40 +191,3 @@ def record_plume(
         raise FileExistsError(f"{path} exists; refusing to overwrite it")
     rec = record(scenario, steps=steps, grid=grid, seed=seed, **overrides)
     return save_recording(path, rec)
-
-
-# ---------------------------------------------------------------------------------------------------- command line
-def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Adds the ``record`` options to a parser (for ``plume-rl record`` and ``python -m plume_rl.record``)."""
-    parser.add_argument("--scenario", default="paper", help="built-in scenario name or YAML path (default: paper)")
-    parser.add_argument("--steps", type=int, required=True, help="env steps to record after the spin-up")
-    parser.add_argument(
-        "--grid", type=int, nargs=2, default=(101, 101), metavar=("NX", "NY"), help="grid nodes (default: 101 101)"
-    )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the plume realisation (default: 0)")
-    parser.add_argument("--out", required=True, help="output .npz file (must not exist)")
-    return parser
-
-
-def run(args: argparse.Namespace) -> int:
-    """Runs ``record`` for parsed arguments; prints the file written. Returns the exit status."""
-    try:
-        path = record_plume(args.scenario, steps=args.steps, grid=tuple(args.grid), seed=args.seed, path=args.out)
-    except (FileExistsError, FileNotFoundError, ValueError) as e:
-        print(f"plume-rl record: error: {e}", file=sys.stderr)
-        return 2
-    rec_frames = args.steps + 1
-    print(f"wrote {path} ({rec_frames} frames, grid {args.grid[0]} x {args.grid[1]})")
-    return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m plume_rl.record [--scenario S] --steps N [--grid NX NY] [--seed K] --out FILE.npz``."""
-    parser = add_arguments(
-        argparse.ArgumentParser(prog="plume-rl record", description="Record a simulated plume to an .npz file.")
-    )
-    return run(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
