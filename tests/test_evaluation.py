@@ -29,7 +29,7 @@ from plume_rl.evaluation import (
     write_report,
 )
 from plume_rl.policies import UpflowPolicy
-from plume_rl.policies.checkpoint import PolicyFileError, load_policy, save_policy
+from plume_rl.policies.policy_file import PolicyFileError, load_policy, save_policy
 from plume_rl.policies.registry import POLICY_NAMES, resolve_policy
 
 # Small budgets: the easy steady plume, short episodes, two waves of 8 vehicles.

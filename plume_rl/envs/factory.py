@@ -3,12 +3,40 @@
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, Literal, overload
+
+from torchrl.envs import TransformedEnv
 
 from plume_rl.envs.plume_tracing import PlumeTracingEnv
 from plume_rl.envs.scenario import Scenario, load_scenario
 
 __all__ = ["make_env"]
+
+
+@overload
+def make_env(
+    scenario: str | os.PathLike | Scenario = "paper",
+    num_envs: int = 1,
+    *,
+    seed: int | None = None,
+    device: str = "cpu",
+    transforms: Literal[False] = False,
+    spare_plumes: int | None = None,
+    **overrides: Any,
+) -> PlumeTracingEnv: ...
+
+
+@overload
+def make_env(
+    scenario: str | os.PathLike | Scenario = "paper",
+    num_envs: int = 1,
+    *,
+    seed: int | None = None,
+    device: str = "cpu",
+    transforms: Literal[True],
+    spare_plumes: int | None = None,
+    **overrides: Any,
+) -> TransformedEnv: ...
 
 
 def make_env(
@@ -20,8 +48,8 @@ def make_env(
     transforms: bool = False,
     spare_plumes: int | None = None,
     **overrides: Any,
-) -> PlumeTracingEnv:
-    """Builds a batched :class:`PlumeTracingEnv`.
+) -> PlumeTracingEnv | TransformedEnv:
+    """Builds a batched :class:`PlumeTracingEnv`, bare or under the standard observation stack.
 
     Args:
         scenario: A built-in scenario name (``paper``, ``steady``, ``meander``), a YAML path, or a :class:`Scenario`.

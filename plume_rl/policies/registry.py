@@ -1,7 +1,7 @@
 """Policies by name or path: what ``plume-rl evaluate POLICY`` accepts.
 
 A *policy spec* is a built-in name (:data:`POLICY_NAMES`) or the path of a trained policy: a policy file
-(:mod:`plume_rl.policies.checkpoint`) or a training run's folder holding ``policy.pt``. :func:`resolve_policy` turns a
+(:mod:`plume_rl.policies.policy_file`) or a training run's folder holding ``policy.pt``. :func:`resolve_policy` turns a
 spec into a :class:`PolicySpec`: the transforms the policy needs and a ``build(env)`` that makes the module for the
 env it will run in. The optional model-based policies are imported lazily, so that one missing or broken module does
 not take the others down.
@@ -105,7 +105,7 @@ def _check_transforms(transforms: dict[str, Any], path: Path) -> None:
 
 
 def _trained(path: Path) -> PolicySpec:
-    from plume_rl.policies.checkpoint import load_policy
+    from plume_rl.policies.policy_file import load_policy
 
     file = path / POLICY_FILE if path.is_dir() else path
     if not file.is_file():

@@ -26,7 +26,7 @@ from plume_rl.envs import make_env
 from plume_rl.evaluation import check_training_seed, evaluate, write_report
 from plume_rl.exploration import PlumeEpsilonGreedy, gaussian_exploration, ou_exploration
 from plume_rl.models import QCritic, input_dim, lstm_actor, make_primers, mlp_actor, q_critic
-from plume_rl.policies.checkpoint import save_policy
+from plume_rl.policies.policy_file import save_policy
 from plume_rl.policies.registry import PolicySpec, resolve_policy
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.transforms import standard_transforms
@@ -322,7 +322,7 @@ def save_and_evaluate(
     Args:
         run_dir: The run folder.
         finals: File name (``policy.pt`` first) → actor.
-        builder: The actor's factory, ``module:function`` (see :func:`plume_rl.policies.checkpoint.save_policy`).
+        builder: The actor's factory, ``module:function`` (see :func:`plume_rl.policies.policy_file.save_policy`).
         builder_kwargs: Its arguments.
         history: The observation stack the actor reads.
         window: The course window of that stack.
