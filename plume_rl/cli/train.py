@@ -108,7 +108,7 @@ def add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-    from plume_rl.training.reproduce import reproduce
+    from plume_rl.scaleout.reproduce import reproduce
 
     run = {"seeds": tuple(args.seeds), "out": args.out, "scenario": args.scenario, "jobs": args.jobs}
     folder, table = reproduce(args.profile, **run, address=args.address)
@@ -119,7 +119,7 @@ def _reproduce(args: argparse.Namespace) -> int:
 
 def add_reproduce(sub: argparse._SubParsersAction) -> None:
     """Adds ``plume-rl reproduce``."""
-    from plume_rl.training.reproduce import PROFILES
+    from plume_rl.scaleout.reproduce import PROFILES
 
     rp = sub.add_parser(
         "reproduce",

@@ -282,9 +282,9 @@ def _curves_png(summaries: Sequence[ConfigSummary], out: Path) -> Path:
     """Every seed's moving training success, with the seeds' median and interquartile band, one panel per config."""
     from plume_rl.evaluation import read_training_log
     from plume_rl.evaluation.metrics import moving_average
-    from plume_rl.viz.figures import _figure, _save
+    from plume_rl.viz.figures import new_figure, save_png
 
-    fig, axes = _figure(len(summaries), 1, (7.5, 2.6 * len(summaries) + 0.6))
+    fig, axes = new_figure(len(summaries), 1, (7.5, 2.6 * len(summaries) + 0.6))
     for ax, s in zip(axes[:, 0], summaries, strict=True):
         curves = []
         for seed, run in zip(s.seeds, s.run_dirs, strict=True):
@@ -311,7 +311,7 @@ def _curves_png(summaries: Sequence[ConfigSummary], out: Path) -> Path:
         if curves:
             ax.legend(loc="lower right", fontsize=7)
     axes[-1, 0].set_xlabel("training episode")
-    return _save(fig, out)
+    return save_png(fig, out)
 
 
 def _check_replaceable(out: Path) -> None:

@@ -28,9 +28,11 @@ from tensordict import TensorDictBase
 __all__ = [
     "PathRecorder",
     "learning_curves",
+    "new_figure",
     "paper_figures",
     "plot_learning_curve",
     "plume_shapes",
+    "save_png",
     "trajectory_figure",
 ]
 
@@ -38,7 +40,8 @@ __all__ = [
 _PATH_COLORS = ("tab:purple", "tab:green", "tab:orange", "tab:brown", "tab:pink", "tab:olive")
 
 
-def _figure(nrows: int, ncols: int, size: tuple[float, float]) -> tuple[Any, np.ndarray]:
+def new_figure(nrows: int, ncols: int, size: tuple[float, float]) -> tuple[Any, np.ndarray]:
+    """A matplotlib figure of ``nrows × ncols`` axes (``size`` in inches), drawn off-screen; axes as a 2-D array."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -48,7 +51,8 @@ def _figure(nrows: int, ncols: int, size: tuple[float, float]) -> tuple[Any, np.
     return fig, axes
 
 
-def _save(fig: Any, out: str | os.PathLike) -> Path:
+def save_png(fig: Any, out: str | os.PathLike) -> Path:
+    """Writes ``fig`` to ``out`` as a PNG, atomically (replacing an older figure); returns ``out``."""
     from plume_rl.files import atomic_write
 
     return atomic_write(Path(out), lambda f: fig.savefig(f, format="png", dpi=110))
@@ -112,7 +116,7 @@ def plume_shapes(
     if not 0 < moments[0] < moments[1]:
         raise ValueError(f"moments must be increasing and > 0, got {moments}")
     frames = [max(1, round(m / sc.dt)) for m in moments]
-    fig, axes = _figure(1, 2, (10, 4.6))
+    fig, axes = new_figure(1, 2, (10, 4.6))
     panels = iter(zip(axes[0], frames, "ab", strict=True))
     ax, frame, tag = next(panels)
     with torch.no_grad():
@@ -127,7 +131,7 @@ def plume_shapes(
                 ax, frame, tag = next(panels, (None, -1, ""))
     axes[0, 0].set_ylabel("y (m)")
     fig.suptitle(f"Plume shapes at an early and a late moment ('{sc.name}', seed {seed})")
-    return _save(fig, out)
+    return save_png(fig, out)
 
 
 @dataclass
@@ -210,7 +214,7 @@ def trajectory_figure(
     if plumes < 1 or per_plume < 1:
         raise ValueError(f"plumes and per_plume must be >= 1, got {plumes}, {per_plume}")
     over = {**(overrides or {}), "vehicles_per_plume": per_plume}
-    fig, axes = _figure(len(policies), plumes, (4.6 * plumes, 4.4 * len(policies)))
+    fig, axes = new_figure(len(policies), plumes, (4.6 * plumes, 4.4 * len(policies)))
     for i, (label, policy) in enumerate(policies.items()):
         rec, report, env = _record_paths(policy, scenario, episodes=plumes * per_plume, seed=seed, overrides=over)
         base = getattr(env, "base_env", env)
@@ -234,7 +238,7 @@ def trajectory_figure(
             ax.set_xlabel("x (m)")
         axes[i, 0].set_ylabel("y (m)")
     fig.suptitle(title)
-    return _save(fig, out)
+    return save_png(fig, out)
 
 
 def learning_curves(
@@ -263,7 +267,7 @@ def learning_curves(
         raise ValueError("give at least one training log")
     if window < 1:
         raise ValueError(f"window must be >= 1, got {window}")
-    fig, axes = _figure(2, 1, (7.5, 5.5))
+    fig, axes = new_figure(2, 1, (7.5, 5.5))
     ax1, ax2 = axes[0, 0], axes[1, 0]
     for i, (label, path) in enumerate(logs.items()):
         p = Path(path)
@@ -287,7 +291,7 @@ def learning_curves(
     ax2.grid(alpha=0.3)
     ax2.legend(loc="lower right")
     ax1.set_title(title)
-    return _save(fig, out)
+    return save_png(fig, out)
 
 
 def plot_learning_curve(episodes_csv: str | os.PathLike, out_png: str | os.PathLike, *, window: int = 50) -> Path:
