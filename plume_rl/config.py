@@ -5,20 +5,38 @@ A schema is a (nested) frozen dataclass whose fields are annotated with ``bool``
 through) or another dataclass. Unknown keys, wrong types
 and missing required keys are errors; ints are accepted where floats are expected (``1`` for ``1.0``), and strings
 that YAML 1.1 leaves unparsed such as ``1e-4`` are accepted as floats.
+
+:func:`load_config` is the one loader of such files (scenarios, recipes): a built-in name or a path, ``base_dir``
+set to the file's folder, overrides merged in, the schema checked. Schemas check their values with :func:`check`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import types
 import typing
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
+import numpy as np
 import yaml
 
-__all__ = ["ConfigError", "from_dict", "load_yaml", "merge", "parse_overrides", "to_dict"]
+__all__ = [
+    "ConfigError",
+    "available_configs",
+    "check",
+    "find_config",
+    "from_dict",
+    "load_config",
+    "load_yaml",
+    "merge",
+    "parse_overrides",
+    "to_dict",
+    "to_jsonable",
+]
 
 T = TypeVar("T")
 
@@ -26,9 +44,73 @@ T = TypeVar("T")
 class ConfigError(ValueError):
     """A configuration value is missing, unknown or of the wrong type."""
 
+    @classmethod
+    def at(cls, key: str, source: str | None, message: str) -> ConfigError:
+        """The error for ``key`` (dotted) in ``source`` (a file, possibly with overrides): ``'key' in source: ...``."""
+        return cls(f"{_where(key, source)}: {message}")
+
 
 def _where(path: str, source: str | None) -> str:
     return f"'{path}'" + (f" in {source}" if source else "")
+
+
+def _bound(x: float) -> str:
+    """A bound as written in messages: large powers of two as ``2**k`` (the seed ranges)."""
+    if isinstance(x, int) and x >= 1 << 10 and not x & (x - 1):
+        return f"2**{x.bit_length() - 1}"
+    return str(x)
+
+
+def check(
+    name: str,
+    value: Any,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+    one_of: Sequence[Any] | None = None,
+    note: str = "",
+) -> None:
+    """Checks a value against bounds or a set of choices: the one check of the config schemas' ``__post_init__``.
+
+    The message reads ``name must be > 0, got -1``, ``name must be in (0, 1], got 1.5`` (both bounds) or
+    ``name must be 'a' or 'b', got 'c'``; :func:`from_dict` adds the section and the file.
+
+    Args:
+        name: The key, as the message names it (``lr_actor``, ``sensor.threshold``).
+        value: The value.
+        gt: Exclusive lower bound.
+        ge: Inclusive lower bound.
+        lt: Exclusive upper bound.
+        le: Inclusive upper bound.
+        one_of: The allowed values.
+        note: A reason added after the rule, e.g. ``(evaluation seeds lie above)``.
+
+    Raises:
+        ValueError: If ``value`` breaks a bound or is not one of ``one_of``.
+    """
+    suffix = f" {note}" if note else ""
+    if one_of is not None:
+        if value not in one_of:
+            raise ValueError(f"{name} must be {' or '.join(map(repr, one_of))}{suffix}, got {value!r}")
+        return
+    low = (gt, "(", ">") if gt is not None else (ge, "[", ">=") if ge is not None else None
+    high = (lt, ")", "<") if lt is not None else (le, "]", "<=") if le is not None else None
+    ok = (
+        (gt is None or value > gt)
+        and (ge is None or value >= ge)
+        and (lt is None or value < lt)
+        and (le is None or value <= le)
+    )
+    if ok:
+        return
+    if low and high:
+        rule = f"in {low[1]}{_bound(low[0])}, {_bound(high[0])}{high[1]}"
+    else:
+        bound, _, op = low or high  # type: ignore[misc]
+        rule = f"{op} {_bound(bound)}"
+    raise ValueError(f"{name} must be {rule}{suffix}, got {value}")
 
 
 def _coerce(value: Any, tp: Any, path: str, source: str | None) -> Any:  # noqa: C901 (one branch per type)
@@ -196,3 +278,118 @@ def parse_overrides(items: list[str] | tuple[str, ...], *, what: str = "override
             raise ConfigError(f"{what} {item!r}: '{parts[-1]}' is set both as a value and as a section")
         node[parts[-1]] = value
     return out
+
+
+def to_jsonable(value: Any, *, finite: bool = False, default: Callable[[Any], Any] | None = None) -> Any:
+    """Nested dataclasses, mappings and sequences as plain dicts and lists, for ``json.dumps`` or ``yaml.safe_dump``.
+
+    Dataclasses become dicts (:func:`to_dict`), mapping keys strings, tuples lists, paths strings and numpy scalars
+    Python numbers.
+
+    Args:
+        value: The value.
+        finite: Write NaN and infinities as ``None`` (strict JSON).
+        default: Applied to any other value (e.g. ``str``); ``None`` leaves it as it is, for the writer to reject.
+
+    Returns:
+        The plain value.
+    """
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return to_jsonable(to_dict(value), finite=finite, default=default)
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v, finite=finite, default=default) for k, v in value.items()}
+    if isinstance(value, tuple | list):
+        return [to_jsonable(v, finite=finite, default=default) for v in value]
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and finite and not math.isfinite(value):
+        return None
+    if value is None or isinstance(value, bool | int | float | str) or default is None:
+        return value
+    return default(value)
+
+
+def available_configs(search_dir: str | os.PathLike) -> list[str]:
+    """Names of the built-in configs in a folder: the stems of its ``*.yaml`` files, sorted."""
+    return sorted(p.stem for p in Path(search_dir).glob("*.yaml"))
+
+
+def find_config(name_or_path: str | os.PathLike, search_dir: str | os.PathLike, *, what: str) -> Path:
+    """The file of a config given by built-in name (``search_dir/<name>.yaml``) or by a ``.yaml`` / ``.yml`` path.
+
+    Args:
+        name_or_path: The name or path.
+        search_dir: The folder of the built-ins.
+        what: What the config is, as errors name it (``scenario``, ``recipe``).
+
+    Returns:
+        The path (a path is returned as given; :func:`load_yaml` checks that it exists).
+
+    Raises:
+        FileNotFoundError: If a name is not a built-in.
+    """
+    text = str(name_or_path)
+    path = Path(text)
+    if path.suffix not in (".yaml", ".yml"):
+        path = Path(search_dir) / f"{text}.yaml"
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"unknown {what} '{text}': not a built-in ({', '.join(available_configs(search_dir))}) "
+                f"and not a .yaml path"
+            )
+    return path
+
+
+def load_config(
+    schema: type[T],
+    config: str | os.PathLike | T,
+    *,
+    search_dir: str | os.PathLike,
+    what: str,
+    overrides: Mapping[str, Any] | Sequence[str] = (),
+    check_data: Callable[[dict[str, Any], str], None] | None = None,
+) -> tuple[T, str]:
+    """Loads a config file into its schema: the one loader of scenarios and recipes.
+
+    The schema has a ``base_dir: str`` field, which the loader sets to the file's folder (relative paths in the file
+    are taken from there); a file may not set it.
+
+    Args:
+        schema: The dataclass schema.
+        config: A built-in name (a file in ``search_dir``), a path to a ``.yaml`` / ``.yml`` file, or an instance of
+            ``schema`` (checked again with the overrides; it keeps its ``base_dir``).
+        search_dir: The folder of the built-ins.
+        what: What the config is, as errors name it (``scenario``, ``recipe``).
+        overrides: Values merged over the file's (:func:`merge`): a nested mapping, named in errors by its keys, or
+            ``KEY=VALUE`` items (:func:`parse_overrides`), named by the items.
+        check_data: Called with the merged data and its source before the schema is built (checks the schema
+            cannot express).
+
+    Returns:
+        The config and its source, as errors name it: the file, plus the overrides if any.
+
+    Raises:
+        FileNotFoundError: If the name or path does not exist.
+        ConfigError: On invalid YAML, an unknown key, a wrong type or an impossible value; the message names the key
+            and the source.
+    """
+    if isinstance(config, schema):
+        data, source, base = to_dict(config), "overrides", config.base_dir  # type: ignore[attr-defined]
+    else:
+        path = find_config(config, search_dir, what=what)  # type: ignore[arg-type]
+        data, source, base = load_yaml(path), str(path), str(path.resolve().parent)
+        if "base_dir" in data:
+            raise ConfigError.at("base_dir", source, "unknown key (it is set by the loader)")
+    if overrides:
+        if isinstance(overrides, Mapping):
+            extra, named = dict(overrides), sorted(overrides)
+        else:
+            extra, named = parse_overrides(overrides), list(overrides)
+        data = merge(data, extra)
+        source = f"{source} (with overrides {named})"
+    data["base_dir"] = base
+    if check_data is not None:
+        check_data(data, source)
+    return from_dict(schema, data, source=source), source

@@ -7,11 +7,11 @@ and type and names the offending key and file. See ``docs/scenarios.md`` for the
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Literal
 
-from plume_rl.config import ConfigError, from_dict, load_yaml, merge
+from plume_rl.config import ConfigError, available_configs, check, load_config
 from plume_rl.physics import (
     ColouredNoise,
     FarrellFlow,
@@ -72,19 +72,17 @@ class FlowConfig:
 
 
 @dataclass(frozen=True)
-class PlumeConfig:
-    """The plume (``plume:`` section).
+class PlumeConfig(FilamentParams):
+    """The plume (``plume:`` section): the filament parameters, and how the plume is made.
+
+    The filament parameters are those of :class:`~plume_rl.physics.FilamentParams`, inherited, not restated:
+    ``release_rate`` [1/s], ``max_age`` [s], ``initial_size`` [m], ``growth_rate`` [m²/s], ``dispersion`` [m/√s],
+    ``amount`` [concentration·m²] and ``region_margin`` [m]; :meth:`to_params` hands them to the physics.
 
     Attributes:
         model: ``filaments`` (simulated, eq. 2-3) or ``recorded`` (replayed from ``path``).
         path: A recorded plume file (``.npz``, see :mod:`plume_rl.physics.recorded`); relative paths are taken from
             the scenario file's folder. Required when ``model: recorded``.
-        release_rate: Filaments released per second [1/s].
-        max_age: Filament lifetime [s].
-        initial_size: Initial filament size (std of its Gaussian) [m].
-        growth_rate: Growth of the filament variance with age [m²/s].
-        dispersion: Filament random-walk intensity [m/√s].
-        amount: Chemical per filament [concentration·m²].
         spin_up: Simulated time before ``t = 0`` so that a plume exists at the start [s].
         compile: Run the filament kernel under ``torch.compile`` (about 2x faster for many plumes, ~30 s warm-up).
         fast_noise: Draw random-walk normals only for live filaments (same statistics, about half the draws).
@@ -92,15 +90,13 @@ class PlumeConfig:
 
     model: Literal["filaments", "recorded"] = "filaments"
     path: str | None = None
-    release_rate: float = 10.0
-    max_age: float = 150.0
-    initial_size: float = 0.5
-    growth_rate: float = 0.02
-    dispersion: float = 0.3
-    amount: float = 1.0
     spin_up: float = 120.0
     compile: bool = False
     fast_noise: bool = False
+
+    def to_params(self) -> FilamentParams:
+        """The filament parameters alone, for :class:`~plume_rl.physics.FilamentPlume`."""
+        return FilamentParams(**{f.name: getattr(self, f.name) for f in fields(FilamentParams)})
 
 
 @dataclass(frozen=True)
@@ -209,20 +205,11 @@ class Scenario:
     base_dir: str = "."  # folder relative paths are taken from; set by the loader
 
     def __post_init__(self) -> None:
-        checks = {
-            "dt": self.dt > 0,
-            "max_steps": self.max_steps > 0,
-            "vehicle_speed": self.vehicle_speed > 0,
-            "success_radius": self.success_radius > 0,
-            "lost_after": self.lost_after > 0,
-            "vehicles_per_plume": self.vehicles_per_plume >= 1,
-            "sensor.threshold": self.sensor.threshold >= 0,
-            "sensor.concentration_noise": self.sensor.concentration_noise >= 0,
-            "sensor.flow_noise": self.sensor.flow_noise >= 0,
-        }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
-            raise ValueError(f"'{bad[0]}' has an invalid value (must be positive / non-negative)")
+        for name in ("dt", "max_steps", "vehicle_speed", "success_radius", "lost_after"):
+            check(name, getattr(self, name), gt=0)
+        check("vehicles_per_plume", self.vehicles_per_plume, ge=1)
+        for name in ("threshold", "concentration_noise", "flow_noise"):
+            check(f"sensor.{name}", getattr(self.sensor, name), ge=0)
         Rect(*self.region)
         if self.plume.model == "recorded" and not self.plume.path:
             raise ValueError("'plume.path' is required when plume.model is 'recorded'")
@@ -242,7 +229,7 @@ def scenario_dir() -> Path:
 
 def available_scenarios() -> list[str]:
     """Names of the built-in scenarios."""
-    return sorted(p.stem for p in scenario_dir().glob("*.yaml"))
+    return available_configs(scenario_dir())
 
 
 def load_scenario(scenario: str | os.PathLike | Scenario = "paper", **overrides: Any) -> Scenario:
@@ -260,28 +247,8 @@ def load_scenario(scenario: str | os.PathLike | Scenario = "paper", **overrides:
         FileNotFoundError: If the name or path does not exist.
         ConfigError: If a key is unknown, a value has the wrong type or is invalid; the message names key and file.
     """
-    from plume_rl.config import to_dict
-
-    if isinstance(scenario, Scenario):
-        data, source, base = to_dict(scenario), "overrides", scenario.base_dir
-    else:
-        text = str(scenario)
-        path = Path(text)
-        if path.suffix not in (".yaml", ".yml"):
-            path = scenario_dir() / f"{text}.yaml"
-            if not path.is_file():
-                raise FileNotFoundError(
-                    f"unknown scenario '{text}': not a built-in ({', '.join(available_scenarios())}) "
-                    f"and not a .yaml path"
-                )
-        data, source, base = load_yaml(path), str(path), str(path.resolve().parent)
-        if "base_dir" in data:
-            raise ConfigError(f"'base_dir' in {source}: unknown key (it is set by the loader)")
-    if overrides:
-        data = merge(data, overrides)
-        source = f"{source} (with overrides {sorted(overrides)})"
-    data["base_dir"] = base
-    return from_dict(Scenario, data, source=source)
+    sc, _ = load_config(Scenario, scenario, search_dir=scenario_dir(), what="scenario", overrides=overrides)
+    return sc
 
 
 def _resolve(scenario: Scenario, path: str | None) -> Path:
@@ -326,15 +293,9 @@ def build_plume_model(scenario: Scenario, device: str = "cpu") -> PlumeModel:
         except ValueError as e:
             raise ConfigError(f"'flow' in scenario '{scenario.name}': {e}") from e
     try:
-        params = FilamentParams(
-            release_rate=p.release_rate,
-            max_age=p.max_age,
-            initial_size=p.initial_size,
-            growth_rate=p.growth_rate,
-            dispersion=p.dispersion,
-            amount=p.amount,
+        model = FilamentPlume(
+            flow, p.to_params(), region, spin_up=p.spin_up, compile=p.compile, fast_noise=p.fast_noise
         )
-        model = FilamentPlume(flow, params, region, spin_up=p.spin_up, compile=p.compile, fast_noise=p.fast_noise)
         model.releases_per_step(scenario.dt)
     except ValueError as e:
         raise ConfigError(f"'plume' in scenario '{scenario.name}': {e}") from e
