@@ -34,7 +34,7 @@ from tensordict.nn import TensorDictSequential
 from plume_rl.models import make_primers
 from plume_rl.training.blocks import ddpg_networks, exploration_module, training_env
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
-from plume_rl.training.config import load_recipe
+from plume_rl.training.recipe import load_recipe
 
 
 def collect(recipe: str, backend: str, workers: int, frames: int) -> tuple[float, float]:

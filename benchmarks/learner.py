@@ -34,8 +34,8 @@ from torchrl.modules import set_recurrent_mode
 
 from plume_rl.models import input_dim, lstm_critic
 from plume_rl.training.blocks import ddpg_networks, exploration_module, stored_keys, training_env
-from plume_rl.training.config import load_recipe
 from plume_rl.training.losses import ddpg_loss
+from plume_rl.training.recipe import load_recipe
 from plume_rl.training.replay import TrajectoryIds, make_replay_buffer, sample_batch
 from plume_rl.training.td3 import TD3Learner
 

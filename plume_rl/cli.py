@@ -322,7 +322,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
-    from plume_rl.training.config import available_recipes
+    from plume_rl.training.recipe import available_recipes
 
     tr = sub.add_parser(
         "train",

@@ -6,7 +6,7 @@ Read it top to bottom, like CleanRL's or TorchRL's sota scripts: seeds â†’ env â
 
 Usage::
 
-    from plume_rl.training.config import load_recipe
+    from plume_rl.training.recipe import load_recipe
     from plume_rl.runs import create_run_dir, save_config
 
     cfg = load_recipe("ppo", ["scenario=steady"])
@@ -41,15 +41,15 @@ from plume_rl.training.blocks import (
 )
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
-from plume_rl.training.config import RecipeConfig
 from plume_rl.training.losses import ppo_loss
+from plume_rl.training.recipe import RecipeConfig
 
 
 def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> dict:  # noqa: C901 (one flat script)
     """Trains PPO (``cfg.algorithm`` ``ppo``) or recurrent PPO (``lstm_ppo``) into ``run_dir``.
 
     Args:
-        cfg: The recipe (:func:`plume_rl.training.config.load_recipe`).
+        cfg: The recipe (:func:`plume_rl.training.recipe.load_recipe`).
         run_dir: The run folder (:func:`plume_rl.runs.create_run_dir`).
         resume: Continue from the last checkpoint in ``run_dir`` (networks, optimiser, counters, RNG states).
 

@@ -17,7 +17,7 @@ from plume_rl.demos import TRAJ_KEY
 from plume_rl.models import make_primers
 from plume_rl.training.blocks import ddpg_networks, exploration_module, training_env
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
-from plume_rl.training.config import load_recipe
+from plume_rl.training.recipe import load_recipe
 from plume_rl.training.runner import train
 
 ENV = dict(scenario="steady", num_envs=4, overrides={"max_steps": 40, "plume": {"spin_up": 20}})

@@ -11,7 +11,7 @@ import torch
 
 from plume_rl.evaluation import evaluate
 from plume_rl.runs import Checkpointer, create_run_dir, save_config
-from plume_rl.training.config import load_recipe
+from plume_rl.training.recipe import load_recipe
 
 SCRIPT = Path(__file__).resolve().parent.parent / "recipes" / "train_ppo.py"
 

@@ -3,7 +3,7 @@
 import pytest
 
 from plume_rl.config import ConfigError, parse_overrides, to_dict
-from plume_rl.training.config import RecipeConfig, available_recipes, load_recipe
+from plume_rl.training.recipe import RecipeConfig, available_recipes, load_recipe
 
 
 def test_builtin_recipes_load_with_the_papers_defaults():

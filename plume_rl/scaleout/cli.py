@@ -55,7 +55,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def add_sweep(sub: argparse._SubParsersAction) -> None:
     """Adds ``plume-rl sweep``."""
-    from plume_rl.training.config import available_recipes
+    from plume_rl.training.recipe import available_recipes
 
     sw = sub.add_parser(
         "sweep",

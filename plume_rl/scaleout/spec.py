@@ -1,7 +1,7 @@
 """What a sweep runs: a recipe, its overrides, a seed range and a grid of values, as a list of trials.
 
 Everything is checked here, before any trial starts: the seed range, the grid's ``key=v1,v2`` items, and every
-configuration the grid makes (each one loaded with :func:`plume_rl.training.config.load_recipe`, so that an unknown
+configuration the grid makes (each one loaded with :func:`plume_rl.training.recipe.load_recipe`, so that an unknown
 key or a bad value is an error naming it). The spec is saved as ``sweep.json`` in the sweep folder, which is what
 ``plume-rl sweep --resume DIR`` reads back.
 """
@@ -95,13 +95,13 @@ class Trial:
 
 
 def check_trials(trials: list[Trial]) -> None:
-    """Loads every trial's recipe with its overrides (:func:`plume_rl.training.config.load_recipe`).
+    """Loads every trial's recipe with its overrides (:func:`plume_rl.training.recipe.load_recipe`).
 
     Raises:
         SweepError: Naming the trial's configuration (or its recipe, when the configuration is the recipe itself)
             and the recipe's own error.
     """
-    from plume_rl.training.config import load_recipe
+    from plume_rl.training.recipe import load_recipe
 
     for t in trials:
         try:
@@ -113,7 +113,7 @@ def check_trials(trials: list[Trial]) -> None:
 
 def ray_actors(trial: Trial) -> int:
     """The Ray actors a trial's collector starts: ``collector.workers`` with ``collector.backend: ray``, else 0."""
-    from plume_rl.training.config import load_recipe
+    from plume_rl.training.recipe import load_recipe
 
     collector = load_recipe(trial.recipe, list(trial.overrides)).collector
     return collector.workers if collector.backend == "ray" else 0

@@ -15,7 +15,7 @@ from types import ModuleType
 from typing import Any
 
 from plume_rl.config import from_dict, to_dict
-from plume_rl.training.config import RecipeConfig, load_recipe, recipe_dir
+from plume_rl.training.recipe import RecipeConfig, load_recipe, recipe_dir
 
 __all__ = ["RERUN_FILE", "SCRIPTS", "TRAINING_FILE", "load_script", "train"]
 
