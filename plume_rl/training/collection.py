@@ -33,7 +33,7 @@ from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase, Transform
 
 from plume_rl.training.blocks import seed_everything, training_env
-from plume_rl.training.recipe import COLLECTOR_BACKENDS
+from plume_rl.training.sections import COLLECTOR_BACKENDS
 
 __all__ = ["WorkerEnv", "make_collector", "merged_batches"]
 
