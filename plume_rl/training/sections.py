@@ -1,31 +1,23 @@
-"""The typed schema behind every training recipe (``recipes/*.yaml``), and its loader.
+"""The sections of a training recipe: env, model, optimisation, collection, replay, exploration, pretraining, eval.
 
-A recipe names its algorithm and scenario and sets the hyper-parameters; :func:`load_recipe` reads it, applies
-``key=value`` overrides from the command line, and checks every key, type and value before anything runs: unknown
-keys, wrong types, impossible values (a negative learning rate, a batch larger than the buffer, ...), a scenario or
-demonstration folder that does not exist — each is a :class:`~plume_rl.config.ConfigError` (or
-``FileNotFoundError``) naming the dotted key and the file. The resolved config (:func:`~plume_rl.config.to_dict`) is
-saved with every run.
-
-The defaults are the paper's where it gives them (Section VI-A: ``lr_actor`` 1e-5, ``lr_critic`` 1e-4, γ 0.95,
-batches of 32 episodes; actor LSTM with two hidden layers, critic LSTM with three).
+They make up :class:`~plume_rl.training.recipe.RecipeConfig`. Each section checks its own values
+(:func:`plume_rl.config.check`); what spans sections, and what needs files, is checked by
+:func:`~plume_rl.training.recipe.load_recipe`. The defaults are the paper's where it gives them (Section VI-A:
+``lr_actor`` 1e-5, ``lr_critic`` 1e-4, γ 0.95, batches of 32 episodes; actor LSTM with two hidden layers, critic
+LSTM with three).
 """
 
 from __future__ import annotations
 
 import importlib.util
 import math
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Literal
 
-from plume_rl.config import ConfigError, from_dict, load_yaml, merge, parse_overrides
+from plume_rl.config import check
 
 __all__ = [
-    "ALGORITHMS",
     "COLLECTOR_BACKENDS",
-    "UNUSED_KEYS",
     "CollectorConfig",
     "EnvConfig",
     "EvalConfig",
@@ -33,28 +25,11 @@ __all__ = [
     "ModelConfig",
     "OptimConfig",
     "PretrainConfig",
-    "RecipeConfig",
     "ReplayConfig",
-    "available_recipes",
-    "load_recipe",
-    "recipe_dir",
 ]
-
-#: Algorithms a recipe can name.
-ALGORITHMS: tuple[str, ...] = ("ddpg", "lstm_ddpg", "ppo", "lstm_ppo")
 
 #: Values of ``collector.backend`` (:mod:`plume_rl.training.collection`).
 COLLECTOR_BACKENDS: tuple[str, ...] = ("local", "ray")
-
-
-def _positive(name: str, value: float) -> None:
-    if not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
-
-
-def _non_negative(name: str, value: float) -> None:
-    if value < 0:
-        raise ValueError(f"{name} must be >= 0, got {value}")
 
 
 @dataclass(frozen=True)
@@ -82,14 +57,14 @@ class EnvConfig:
     vehicles_per_plume: int = 1
 
     def __post_init__(self) -> None:
-        _positive("num_envs", self.num_envs)
-        _positive("vehicles_per_plume", self.vehicles_per_plume)
+        check("num_envs", self.num_envs, gt=0)
+        check("vehicles_per_plume", self.vehicles_per_plume, gt=0)
         if self.num_envs % self.vehicles_per_plume:
             raise ValueError(
                 f"num_envs ({self.num_envs}) must be a multiple of vehicles_per_plume ({self.vehicles_per_plume})"
             )
-        _non_negative("history", self.history)
-        _positive("window", self.window)
+        check("history", self.history, ge=0)
+        check("window", self.window, gt=0)
         known = ("detection", "no_detection", "found", "lost", "out")
         for key, value in self.train_reward.items():
             if key not in known:
@@ -137,10 +112,10 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if not self.hidden or any(h < 1 for h in self.hidden):
             raise ValueError(f"hidden must be a non-empty list of positive widths, got {list(self.hidden)}")
-        _positive("lstm_hidden", self.lstm_hidden)
-        _positive("actor_layers", self.actor_layers)
-        _positive("critic_layers", self.critic_layers)
-        _positive("num_q", self.num_q)
+        check("lstm_hidden", self.lstm_hidden, gt=0)
+        check("actor_layers", self.actor_layers, gt=0)
+        check("critic_layers", self.critic_layers, gt=0)
+        check("num_q", self.num_q, gt=0)
         if any(h < 1 for h in self.critic_hidden):
             raise ValueError(f"critic_hidden must hold positive widths, got {list(self.critic_hidden)}")
 
@@ -186,19 +161,16 @@ class OptimConfig:
 
     def __post_init__(self) -> None:
         for name in ("lr_actor", "lr_critic", "batch_size", "updates_per_batch", "max_grad_norm", "ppo_epochs"):
-            _positive(name, getattr(self, name))
+            check(name, getattr(self, name), gt=0)
         for name in ("gamma", "gae_lambda"):
-            if not 0 < getattr(self, name) <= 1:
-                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)}")
-        if not 0 < self.tau <= 1:
-            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
-        if not 0 < self.clip_epsilon < 1:
-            raise ValueError(f"clip_epsilon must be in (0, 1), got {self.clip_epsilon}")
-        _non_negative("entropy_coef", self.entropy_coef)
-        _non_negative("actor_delay_frames", self.actor_delay_frames)
-        _positive("actor_every", self.actor_every)
-        _non_negative("policy_noise", self.policy_noise)
-        _non_negative("noise_clip", self.noise_clip)
+            check(name, getattr(self, name), gt=0, le=1)
+        check("tau", self.tau, gt=0, le=1)
+        check("clip_epsilon", self.clip_epsilon, gt=0, lt=1)
+        check("entropy_coef", self.entropy_coef, ge=0)
+        check("actor_delay_frames", self.actor_delay_frames, ge=0)
+        check("actor_every", self.actor_every, gt=0)
+        check("policy_noise", self.policy_noise, ge=0)
+        check("noise_clip", self.noise_clip, ge=0)
 
 
 @dataclass(frozen=True)
@@ -230,14 +202,13 @@ class CollectorConfig:
     backend: str = "local"
 
     def __post_init__(self) -> None:
-        _positive("frames_per_batch", self.frames_per_batch)
-        _positive("total_frames", self.total_frames)
-        _non_negative("time_budget_min", self.time_budget_min)
-        _non_negative("init_random_frames", self.init_random_frames)
-        _positive("checkpoint_every", self.checkpoint_every)
-        _positive("workers", self.workers)
-        if self.backend not in COLLECTOR_BACKENDS:
-            raise ValueError(f"backend must be {' or '.join(map(repr, COLLECTOR_BACKENDS))}, got {self.backend!r}")
+        check("frames_per_batch", self.frames_per_batch, gt=0)
+        check("total_frames", self.total_frames, gt=0)
+        check("time_budget_min", self.time_budget_min, ge=0)
+        check("init_random_frames", self.init_random_frames, ge=0)
+        check("checkpoint_every", self.checkpoint_every, gt=0)
+        check("workers", self.workers, gt=0)
+        check("backend", self.backend, one_of=COLLECTOR_BACKENDS)
         if self.backend == "ray" and importlib.util.find_spec("ray") is None:
             raise ValueError("backend 'ray' needs ray: pip install 'plume-rl[scale]'")
 
@@ -255,8 +226,8 @@ class ReplayConfig:
     slice_len: int = 32
 
     def __post_init__(self) -> None:
-        _positive("capacity", self.capacity)
-        _positive("slice_len", self.slice_len)
+        check("capacity", self.capacity, gt=0)
+        check("slice_len", self.slice_len, gt=0)
 
 
 @dataclass(frozen=True)
@@ -278,10 +249,10 @@ class ExplorationConfig:
     calm_after: float = 5.0
 
     def __post_init__(self) -> None:
-        _non_negative("sigma_init", self.sigma_init)
-        _non_negative("sigma_end", self.sigma_end)
-        _positive("annealing_frames", self.annealing_frames)
-        _non_negative("calm_after", self.calm_after)
+        check("sigma_init", self.sigma_init, ge=0)
+        check("sigma_end", self.sigma_end, ge=0)
+        check("annealing_frames", self.annealing_frames, gt=0)
+        check("calm_after", self.calm_after, ge=0)
 
 
 @dataclass(frozen=True)
@@ -332,16 +303,14 @@ class PretrainConfig:
     dagger_bc_steps: int = 500
 
     def __post_init__(self) -> None:
-        _positive("dagger_frames", self.dagger_frames)
+        check("dagger_frames", self.dagger_frames, gt=0)
         for name in ("episodes", "bc_steps", "critic_steps", "expert_frames", "dagger_rounds", "dagger_bc_steps"):
-            _non_negative(name, getattr(self, name))
-        if not 0 <= self.expert_floor <= 1:
-            raise ValueError(f"expert_floor must be in [0, 1], got {self.expert_floor}")
-        if not 0 <= self.expert_fraction <= 1:
-            raise ValueError(f"expert_fraction must be in [0, 1], got {self.expert_fraction}")
-        _positive("lr", self.lr)
-        _non_negative("bc_weight", self.bc_weight)
-        _positive("num_envs", self.num_envs)
+            check(name, getattr(self, name), ge=0)
+        check("expert_floor", self.expert_floor, ge=0, le=1)
+        check("expert_fraction", self.expert_fraction, ge=0, le=1)
+        check("lr", self.lr, gt=0)
+        check("bc_weight", self.bc_weight, ge=0)
+        check("num_envs", self.num_envs, gt=0)
 
     @property
     def enabled(self) -> bool:
@@ -374,219 +343,13 @@ class EvalConfig:
     keep_best: bool = False
 
     def __post_init__(self) -> None:
-        _positive("episodes", self.episodes)
-        _non_negative("every_frames", self.every_frames)
-        _positive("interim_episodes", self.interim_episodes)
-        _positive("num_envs", self.num_envs)
+        check("episodes", self.episodes, gt=0)
+        check("every_frames", self.every_frames, ge=0)
+        check("interim_episodes", self.interim_episodes, gt=0)
+        check("num_envs", self.num_envs, gt=0)
         for name in ("seed", "validation_seed"):
-            if not 0 <= getattr(self, name) < 1 << 20:
-                raise ValueError(f"{name} must be in [0, 2**20), got {getattr(self, name)}")
+            check(name, getattr(self, name), ge=0, lt=1 << 20)
         if self.validation_seed == self.seed:
             raise ValueError(f"validation_seed must differ from seed ({self.seed}): the test episodes stay unseen")
         if self.keep_best and not self.every_frames:
             raise ValueError("keep_best needs intermediate evaluations: set eval.every_frames > 0")
-
-
-@dataclass(frozen=True)
-class RecipeConfig:
-    """One training recipe.
-
-    Attributes:
-        name: Recipe name (names the run folder).
-        algorithm: One of :data:`ALGORITHMS`.
-        scenario: A scenario name from ``envs/`` or a YAML path.
-        description: One line about the recipe.
-        seed: Training seed (must be below the evaluation seeds, ``< 2**40``).
-        device: Torch device.
-        env: The training env.
-        model: Network shapes.
-        optim: Optimisation.
-        collector: Collection and budget.
-        replay: The replay buffer.
-        exploration: Exploration noise.
-        pretrain: Supervised pretraining.
-        eval: Evaluation.
-        base_dir: Folder of the recipe file (set by the loader; relative paths are resolved from it).
-    """
-
-    name: str
-    algorithm: Literal["ddpg", "lstm_ddpg", "ppo", "lstm_ppo"]
-    scenario: str = "paper"
-    description: str = ""
-    seed: int = 0
-    device: str = "cpu"
-    env: EnvConfig = field(default_factory=EnvConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
-    collector: CollectorConfig = field(default_factory=CollectorConfig)
-    replay: ReplayConfig = field(default_factory=ReplayConfig)
-    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
-    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
-    eval: EvalConfig = field(default_factory=EvalConfig)
-    base_dir: str = "."
-
-    def __post_init__(self) -> None:
-        if not self.name or any(c in self.name for c in "/\\"):
-            raise ValueError(f"name must be a non-empty file name, got {self.name!r}")
-        if not 0 <= self.seed < 1 << 40:
-            raise ValueError(f"seed must be in [0, 2**40) (evaluation seeds lie above), got {self.seed}")
-        k = self.env.vehicles_per_plume
-        if self.pretrain.demos is None and self.pretrain.episodes > 0 and self.pretrain.num_envs % k:
-            raise ValueError(
-                f"pretrain.num_envs ({self.pretrain.num_envs}) must be a multiple of env.vehicles_per_plume ({k}): "
-                "the demonstrations are collected in the training env"
-            )
-        batch, n = self.collector.frames_per_batch, self.collector.workers
-        if (n > 1 or self.collector.backend == "ray") and batch % (n * self.env.num_envs):
-            raise ValueError(
-                f"collector.frames_per_batch ({batch}) must be a multiple of collector.workers ({n}) times "
-                f"env.num_envs ({self.env.num_envs}): every worker steps a batched env of env.num_envs vehicles"
-            )
-        if self.algorithm in ("ddpg", "lstm_ddpg") and self.optim.batch_size > self.replay.capacity:
-            raise ValueError(
-                f"optim.batch_size ({self.optim.batch_size}) is larger than replay.capacity ({self.replay.capacity})"
-            )
-
-    @property
-    def recurrent(self) -> bool:
-        """Whether the recipe trains LSTM networks."""
-        return self.algorithm.startswith("lstm_")
-
-    def demos_path(self) -> Path | None:
-        """The demonstration folder, resolved (``None`` when ``pretrain.demos`` is unset)."""
-        if self.pretrain.demos is None:
-            return None
-        p = Path(self.pretrain.demos)
-        if not p.is_absolute() and (Path(self.base_dir) / p).exists():
-            return Path(self.base_dir) / p
-        return p
-
-
-#: Keys (dotted; a section name covers its keys) each algorithm has no use for: setting one is an error at load.
-_PPO_ONLY = ("optim.clip_epsilon", "optim.gae_lambda", "optim.entropy_coef", "optim.ppo_epochs")
-_DDPG_ONLY = (
-    "optim.tau",
-    "optim.actor_every",
-    "optim.policy_noise",
-    "optim.noise_clip",
-    "collector.init_random_frames",
-    "replay",
-    "exploration",
-    "model.critic_hidden",
-    "model.num_q",
-    "model.layer_norm",
-    "pretrain.critic_steps",
-    "pretrain.expert_frames",
-    "pretrain.expert_floor",
-    "pretrain.expert_fraction",
-    "pretrain.bc_weight",
-    "pretrain.dagger_rounds",
-    "pretrain.dagger_frames",
-    "pretrain.dagger_bc_steps",
-)
-_LSTM_ONLY = ("model.lstm_hidden", "model.actor_layers", "model.critic_layers")
-
-#: Keys (dotted; a section name covers its keys) each algorithm has no use for: setting one is an error at load.
-UNUSED_KEYS: dict[str, tuple[str, ...]] = {
-    "ddpg": (*_PPO_ONLY, *_LSTM_ONLY, "replay.slice_len"),
-    "lstm_ddpg": (*_PPO_ONLY, "env.history"),
-    "ppo": (*_DDPG_ONLY, *_LSTM_ONLY),
-    "lstm_ppo": (*_DDPG_ONLY, "env.history"),
-}
-
-
-def _dotted(data: dict[str, Any], prefix: str = "") -> list[str]:
-    """The dotted keys of the leaves of a nested mapping (scenario overrides and rewards count as leaves)."""
-    keys = []
-    for k, v in data.items():
-        if isinstance(v, dict) and v and k not in ("overrides", "train_reward"):
-            keys += _dotted(v, f"{prefix}{k}.")
-        else:
-            keys.append(prefix + str(k))
-    return keys
-
-
-def _check_used(data: dict[str, Any], source: str) -> None:
-    """Raises on a key the recipe's algorithm would silently ignore."""
-    algorithm = data.get("algorithm")
-    unused = UNUSED_KEYS.get(algorithm, ())
-    for key in _dotted(data):
-        if any(key == u or key.startswith(u + ".") for u in unused):
-            raise ConfigError(f"'{key}' in {source}: not used by algorithm '{algorithm}' (remove it)")
-
-
-def recipe_dir() -> Path:
-    """The folder of the built-in recipes (the repository's ``recipes/``, linked into the package)."""
-    return Path(__file__).resolve().parent.parent / "recipes"
-
-
-def available_recipes() -> list[str]:
-    """Names of the built-in recipes."""
-    return sorted(p.stem for p in recipe_dir().glob("*.yaml"))
-
-
-def load_recipe(recipe: str | os.PathLike, overrides: list[str] | tuple[str, ...] = ()) -> RecipeConfig:
-    """Loads a recipe by built-in name or YAML path, applies overrides, and checks everything that can be checked.
-
-    Beyond the schema, it checks that the scenario exists and validates with ``env.overrides``, that the
-    demonstration folder exists when given, and that ``pretrain.expert`` is a known policy.
-
-    Args:
-        recipe: A built-in name (:func:`available_recipes`) or a path to a YAML file.
-        overrides: ``key=value`` items (:func:`plume_rl.config.parse_overrides`).
-
-    Returns:
-        The validated recipe.
-
-    Raises:
-        FileNotFoundError: If the recipe, the scenario or the demonstration folder does not exist.
-        ConfigError: On an unknown key, a wrong type or an impossible value; the message names the key and file.
-    """
-    text = str(recipe)
-    path = Path(text)
-    if path.suffix not in (".yaml", ".yml"):
-        path = recipe_dir() / f"{text}.yaml"
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"unknown recipe '{text}': not a built-in ({', '.join(available_recipes())}) and not a .yaml path"
-            )
-    data, source = load_yaml(path), str(path)
-    if "base_dir" in data:
-        raise ConfigError(f"'base_dir' in {source}: unknown key (it is set by the loader)")
-    if overrides:
-        data = merge(data, parse_overrides(overrides))
-        source = f"{source} (with overrides {list(overrides)})"
-    data["base_dir"] = str(path.resolve().parent)
-    _check_used(data, source)
-    cfg = from_dict(RecipeConfig, data, source=source)
-    _check_references(cfg, source)
-    return cfg
-
-
-def _check_references(cfg: RecipeConfig, source: str) -> None:
-    """Checks the scenario, the demonstrations and the expert that the recipe names."""
-    from plume_rl.envs.scenario import load_scenario
-    from plume_rl.policies.registry import POLICY_NAMES
-
-    scenario = cfg.scenario
-    if scenario.endswith((".yaml", ".yml")) and not Path(scenario).is_absolute():
-        local = Path(cfg.base_dir) / scenario
-        scenario = str(local) if local.is_file() else scenario
-    try:
-        sc = load_scenario(scenario, **cfg.env.overrides)
-    except FileNotFoundError as e:
-        raise FileNotFoundError(f"'scenario' in {source}: {e}") from None
-    except ConfigError as e:
-        raise ConfigError(f"'scenario' / 'env.overrides' in {source}: {e}") from None
-    if cfg.env.num_envs % sc.vehicles_per_plume:
-        raise ConfigError(
-            f"'env.num_envs' in {source}: {cfg.env.num_envs} is not a multiple of the scenario's vehicles_per_plume "
-            f"({sc.vehicles_per_plume})"
-        )
-    demos = cfg.demos_path()
-    if demos is not None and not (demos / "demos.json").is_file():
-        raise FileNotFoundError(f"'pretrain.demos' in {source}: no demonstration folder at {demos}")
-    if cfg.pretrain.episodes > 0 and cfg.pretrain.expert not in POLICY_NAMES:
-        raise ConfigError(
-            f"'pretrain.expert' in {source}: unknown policy {cfg.pretrain.expert!r}; one of {', '.join(POLICY_NAMES)}"
-        )
