@@ -70,6 +70,7 @@ def check(
     lt: float | None = None,
     le: float | None = None,
     one_of: Sequence[Any] | None = None,
+    integer: bool = False,
     note: str = "",
 ) -> None:
     """Checks a value against bounds or a set of choices: the one check of the config schemas' ``__post_init__``.
@@ -85,6 +86,7 @@ def check(
         lt: Exclusive upper bound.
         le: Inclusive upper bound.
         one_of: The allowed values.
+        integer: ``value`` must also be an ``int`` (not a ``bool``): ``name must be an integer >= 1, got 2.5``.
         note: A reason added after the rule, e.g. ``(evaluation seeds lie above)``.
 
     Raises:
@@ -97,6 +99,15 @@ def check(
         return
     low = (gt, "(", ">") if gt is not None else (ge, "[", ">=") if ge is not None else None
     high = (lt, ")", "<") if lt is not None else (le, "]", "<=") if le is not None else None
+    if low and high:
+        rule = f"in {low[1]}{_bound(low[0])}, {_bound(high[0])}{high[1]}"
+    elif low or high:
+        bound, _, op = low or high  # type: ignore[misc]
+        rule = f"{op} {_bound(bound)}"
+    else:
+        rule = ""
+    if integer and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ValueError(f"{name} must be an integer{' ' + rule if rule else ''}{suffix}, got {value!r}")
     ok = (
         (gt is None or value > gt)
         and (ge is None or value >= ge)
@@ -105,12 +116,8 @@ def check(
     )
     if ok:
         return
-    if low and high:
-        rule = f"in {low[1]}{_bound(low[0])}, {_bound(high[0])}{high[1]}"
-    else:
-        bound, _, op = low or high  # type: ignore[misc]
-        rule = f"{op} {_bound(bound)}"
-    raise ValueError(f"{name} must be {rule}{suffix}, got {value}")
+    what = "an integer " if integer else ""
+    raise ValueError(f"{name} must be {what}{rule}{suffix}, got {value}")
 
 
 def _coerce(value: Any, tp: Any, path: str, source: str | None) -> Any:  # noqa: C901 (one branch per type)

@@ -18,6 +18,7 @@ from torch import nn
 from torchrl.data import LazyMemmapStorage
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from plume_rl.config import check, to_jsonable
 from plume_rl.demos.store import DEMO_FORMAT, DEMO_VERSION, METADATA_FILE, STORAGE_DIR, TRAJ_KEY, check_positive
 from plume_rl.envs.factory import make_env
 from plume_rl.envs.plume_tracing import OUTCOMES
@@ -117,8 +118,7 @@ def collect_demonstrations(
     check_positive("episodes", episodes)
     check_positive("num_envs", num_envs)
     check_positive("window", window)
-    if isinstance(history, bool) or not isinstance(history, int) or history < 0:
-        raise ValueError(f"history must be an int >= 0, got {history!r}")
+    check("history", history, ge=0, integer=True)
     if not isinstance(policy_or_factory, nn.Module) and not callable(policy_or_factory):
         raise TypeError(f"policy_or_factory must be a TensorDict module or a factory f(env), got {policy_or_factory!r}")
     if os.path.lexists(path):
@@ -151,7 +151,7 @@ def collect_demonstrations(
             "expert": name,
             "scenario": sc.name,
             "scenario_source": scenario.name if isinstance(scenario, Scenario) else str(scenario),
-            "overrides": _jsonable(overrides),
+            "overrides": to_jsonable(overrides, default=str),
             "seed": seed,
             "num_envs": num_envs,
             "transforms": {"stack": "standard_transforms", "history": history, "window": window, "normalize": True},
@@ -259,10 +259,6 @@ def _key_table(td: TensorDictBase) -> list[dict[str, Any]]:
         key = list(key) if isinstance(key, tuple) else [key]
         rows.append({"key": key, "shape": list(leaf.shape[1:]), "dtype": str(leaf.dtype).removeprefix("torch.")})
     return rows
-
-
-def _jsonable(value: Any) -> Any:
-    return json.loads(json.dumps(value, default=str))
 
 
 def _versions() -> dict[str, str]:

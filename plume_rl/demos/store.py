@@ -20,6 +20,8 @@ from torchrl.data import (
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 
+from plume_rl.config import check
+
 __all__ = [
     "DEMO_FORMAT",
     "DEMO_VERSION",
@@ -46,8 +48,7 @@ TRAJ_KEY = "episode"
 
 def check_positive(name: str, value: Any) -> None:
     """Raises ``ValueError`` naming ``name`` unless ``value`` is an int >= 1."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+    check(name, value, ge=1, integer=True)
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, Any]:

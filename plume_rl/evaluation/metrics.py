@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from plume_rl.config import check
 from plume_rl.envs.plume_tracing import OUTCOMES
 from plume_rl.evaluation.rollout import EpisodeRecord
 from plume_rl.runs.logs import read_training_log
@@ -117,8 +118,7 @@ def convergent_episode(success: Sequence[float | bool], *, window: int = 50, ban
     Returns:
         The convergent episode, or ``None`` when there are fewer than ``window`` episodes.
     """
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-        raise ValueError(f"window must be an integer >= 1, got {window!r}")
+    check("window", window, ge=1, integer=True)
     if not band >= 0:
         raise ValueError(f"band must be >= 0, got {band!r}")
     x = np.asarray([float(v) for v in success], dtype=np.float64)
@@ -151,8 +151,7 @@ def episodes_to_success(success: Sequence[float | bool], level: float, *, window
     Returns:
         The episode, or ``None`` when the rate never reaches ``level`` (or there are fewer than ``window`` episodes).
     """
-    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
-        raise ValueError(f"window must be an integer >= 1, got {window!r}")
+    check("window", window, ge=1, integer=True)
     if not 0 <= level <= 1:
         raise ValueError(f"level must be in [0, 1], got {level!r}")
     x = np.asarray([float(v) for v in success], dtype=np.float64)

@@ -25,6 +25,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from plume_rl.config import check
 from plume_rl.envs.plume_tracing import OUTCOMES
 from plume_rl.envs.scenario import Scenario
 from plume_rl.evaluation.report import EvaluationReport
@@ -227,10 +228,8 @@ def prepare_evaluation(
     from plume_rl.policies.registry import PolicySpec, resolve_policy
     from plume_rl.transforms import standard_transforms
 
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
-    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-        raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+    check("episodes", episodes, ge=1, integer=True)
+    check("num_envs", num_envs, ge=1, integer=True)
     evaluation_seed(seed, 0)
     waves = -(-episodes // num_envs)
     evaluation_seed(seed, waves - 1)  # checks the wave count too

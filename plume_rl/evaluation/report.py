@@ -14,6 +14,7 @@ from typing import Any
 
 import torch
 
+from plume_rl.config import to_jsonable
 from plume_rl.envs.plume_tracing import OUTCOMES
 from plume_rl.evaluation.metrics import summarize
 from plume_rl.evaluation.rollout import EpisodeRecord
@@ -97,17 +98,6 @@ class EvaluationReport:
         }
 
 
-def _jsonable(value: Any) -> Any:
-    """NaN and infinities become ``None`` (strict JSON); integral counts become ints."""
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 _COUNT_KEYS = ("episodes", *OUTCOMES[1:])
 
 
@@ -120,7 +110,7 @@ def _summary_json(report: EvaluationReport) -> str:
         "summary": summary,
         "convergent_episode": report.convergent_episode,
     }
-    return json.dumps(_jsonable(data), indent=2, allow_nan=False) + "\n"
+    return json.dumps(to_jsonable(data, finite=True), indent=2, allow_nan=False) + "\n"
 
 
 def _episodes_csv(records: Sequence[EpisodeRecord]) -> str:

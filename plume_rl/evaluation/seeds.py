@@ -6,6 +6,8 @@ w``; training recipes take seeds below ``2**40`` (:func:`check_training_seed`).
 
 from __future__ import annotations
 
+from plume_rl.config import check
+
 __all__ = ["EVAL_SEED_OFFSET", "check_training_seed", "evaluation_seed"]
 
 #: Every evaluation seed is at least this; training seeds are below it.
@@ -27,10 +29,8 @@ def evaluation_seed(seed: int, wave: int) -> int:
     Raises:
         ValueError: If ``seed`` or ``wave`` is out of range.
     """
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < _SEED_LIMIT:
-        raise ValueError(f"evaluation seed must be an integer in [0, {_SEED_LIMIT}), got {seed!r}")
-    if isinstance(wave, bool) or not isinstance(wave, int) or not 0 <= wave < _SEED_LIMIT:
-        raise ValueError(f"evaluation wave must be an integer in [0, {_SEED_LIMIT}), got {wave!r}")
+    check("evaluation seed", seed, ge=0, lt=_SEED_LIMIT, integer=True)
+    check("evaluation wave", wave, ge=0, lt=_SEED_LIMIT, integer=True)
     return EVAL_SEED_OFFSET + (seed << 20) + wave
 
 
@@ -46,9 +46,12 @@ def check_training_seed(seed: int) -> int:
     Raises:
         ValueError: If ``seed`` is not an integer in ``[0, EVAL_SEED_OFFSET)``.
     """
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < EVAL_SEED_OFFSET:
-        raise ValueError(
-            f"training seed must be an integer in [0, 2**40) (seeds from 2**40 on are reserved for evaluation), "
-            f"got {seed!r}"
-        )
+    check(
+        "training seed",
+        seed,
+        ge=0,
+        lt=EVAL_SEED_OFFSET,
+        integer=True,
+        note="(seeds from 2**40 on are reserved for evaluation)",
+    )
     return seed

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from plume_rl.config import check
 from plume_rl.files import atomic_directory, atomic_write, atomic_write_text, safe_name, set_aside_copies
 
 __all__ = [
@@ -186,8 +187,7 @@ class Checkpointer:
     """
 
     def __init__(self, run_dir: str | os.PathLike, keep: int = 3) -> None:
-        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 1:
-            raise ValueError(f"keep must be an integer >= 1, got {keep!r}")
+        check("keep", keep, ge=1, integer=True)
         self.run_dir = Path(run_dir)
         self.dir = self.run_dir / "checkpoints"
         self.keep = keep
@@ -287,8 +287,7 @@ class Checkpointer:
         Returns:
             The checkpoint file.
         """
-        if isinstance(step, bool) or not isinstance(step, int) or step < 0:
-            raise ValueError(f"checkpoint step must be an integer >= 0, got {step!r}")
+        check("checkpoint step", step, ge=0, integer=True)
         self.dir.mkdir(parents=True, exist_ok=True)
         data = dict(state)
         data["step"] = step

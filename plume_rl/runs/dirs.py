@@ -16,14 +16,12 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import is_dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 
-from plume_rl.config import ConfigError, to_dict
+from plume_rl.config import ConfigError, to_jsonable
 from plume_rl.files import atomic_write_text, safe_name
 
 __all__ = ["CONFIG_FILE", "create_run_dir", "load_config", "open_run_dir", "save_config"]
@@ -79,21 +77,6 @@ def open_run_dir(path: str | os.PathLike) -> Path:
     return path
 
 
-def _plain(value: Any) -> Any:
-    """Nested dataclasses, mappings and sequences as plain dicts and lists, ready for ``yaml.safe_dump``."""
-    if is_dataclass(value) and not isinstance(value, type):
-        return _plain(to_dict(value))
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
-
-
 def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
     if isinstance(a, dict) and isinstance(b, dict):
         for k in list(a) + [k for k in b if k not in a]:
@@ -123,7 +106,7 @@ def save_config(run_dir: str | os.PathLike, config: Mapping[str, Any] | Any) -> 
             config (the message names the file and the first differing key).
     """
     path = Path(run_dir) / CONFIG_FILE
-    data = _plain(config)
+    data = to_jsonable(config)
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a config must be a mapping, got {type(config).__name__}")
     try:

@@ -32,6 +32,7 @@ from tensordict import TensorDictBase
 from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase, Transform
 
+from plume_rl.config import check
 from plume_rl.training.blocks import seed_everything, training_env
 from plume_rl.training.sections import COLLECTOR_BACKENDS
 
@@ -120,8 +121,7 @@ def make_collector(
     """
     if backend not in COLLECTOR_BACKENDS:
         raise ValueError(f"collector backend must be one of {COLLECTOR_BACKENDS}, got {backend!r}")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"collector workers must be an integer >= 1, got {workers!r}")
+    check("collector workers", workers, ge=1, integer=True)
     if workers == 1 and backend == "local":
         return Collector(
             env,

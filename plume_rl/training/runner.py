@@ -14,7 +14,7 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from plume_rl.config import from_dict, to_dict
+from plume_rl.config import check, from_dict, to_dict
 from plume_rl.training.recipe import RecipeConfig, load_recipe, recipe_dir
 
 __all__ = ["RERUN_FILE", "SCRIPTS", "TRAINING_FILE", "load_script", "train"]
@@ -72,8 +72,7 @@ def train(
     from plume_rl.files import atomic_write_text
     from plume_rl.runs import create_run_dir, load_config, open_run_dir, save_config
 
-    if isinstance(rerun_episodes, bool) or not isinstance(rerun_episodes, int) or rerun_episodes < 0:
-        raise ValueError(f"rerun_episodes must be an integer >= 0, got {rerun_episodes!r}")
+    check("rerun_episodes", rerun_episodes, ge=0, integer=True)
     if resume is not None:
         if recipe is not None or overrides:
             raise ValueError("--resume continues a run with its saved config: give no recipe and no overrides")

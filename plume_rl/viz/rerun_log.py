@@ -43,6 +43,7 @@ import rerun.blueprint as rrb
 import torch
 from tensordict import TensorDictBase
 
+from plume_rl.config import check
 from plume_rl.envs.plume_tracing import OUTCOMES
 
 __all__ = [
@@ -115,8 +116,7 @@ class RerunEpisodeLogger:
         max_filaments: int = 3000,
     ) -> None:
         for name, value in (("episodes", episodes), ("flow_every", flow_every), ("max_filaments", max_filaments)):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            check(name, value, ge=1, integer=True)
         if len(flow_grid) != 2 or min(flow_grid) < 1:
             raise ValueError(f"flow_grid must be two integers >= 1, got {flow_grid!r}")
         self.rec = recording
