@@ -72,7 +72,7 @@ nav:
       - Environment: api/envs.md
       - Physics: api/physics.md
       - Transforms: api/transforms.md
-      - Models and exploration: api/models.md
+      - Networks and exploration: api/modules.md
       - Training: api/training.md
       - Evaluation: api/evaluation.md
       - Policies: api/policies.md

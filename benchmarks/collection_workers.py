@@ -31,7 +31,7 @@ import time
 import torch
 from tensordict.nn import TensorDictSequential
 
-from plume_rl.models import make_primers
+from plume_rl.modules import make_primers
 from plume_rl.training.blocks import ddpg_networks, exploration_module, training_env
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.config import load_recipe

@@ -32,7 +32,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.modules import set_recurrent_mode
 
-from plume_rl.models import input_dim, lstm_critic
+from plume_rl.modules import input_dim, lstm_critic
 from plume_rl.training.blocks import ddpg_networks, exploration_module, stored_keys, training_env
 from plume_rl.training.config import load_recipe
 from plume_rl.training.losses import ddpg_loss
@@ -53,7 +53,7 @@ def _median_ms(fn, repeats: int, warmup: int = 3) -> float:
 def _reference_update(cfg, env, batch_flat) -> callable:
     """The pre-issue-10 update: torchrl's DDPGLoss, the paper's obs+action LSTM critic, a flat split sequence."""
     m, o = cfg.model, cfg.optim
-    from plume_rl.models import lstm_actor
+    from plume_rl.modules import lstm_actor
 
     obs_dim = input_dim(env, "observation")
     actor = lstm_actor(obs_dim, hidden_size=m.lstm_hidden, num_layers=m.actor_layers, head=m.hidden, frame=m.frame)

@@ -21,7 +21,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 
-from plume_rl.models import make_primers
+from plume_rl.modules import make_primers
 from plume_rl.policies.registry import resolve_policy
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
 from plume_rl.training.blocks import (

@@ -28,7 +28,7 @@ import time
 import torch
 from torchrl.modules import set_recurrent_mode
 
-from plume_rl.models import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
+from plume_rl.modules import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes, plot_learning_curve
 from plume_rl.training.blocks import (
     BestByValidation,
@@ -84,7 +84,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             raise ValueError("lstm_ppo reads 'observation' only: set env.history=0 (the LSTM is the memory)")
         in_key = "observation"
         obs_dim = input_dim(env, in_key)
-        builder = "plume_rl.models:lstm_gaussian_actor"
+        builder = "plume_rl.modules:lstm_gaussian_actor"
         actor_kwargs = {
             "obs_dim": obs_dim,
             "in_key": in_key,
@@ -106,7 +106,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     else:
         in_key = ["observation", "history"] if cfg.env.history > 0 else "observation"
         obs_dim = input_dim(env, in_key)
-        builder = "plume_rl.models:mlp_gaussian_actor"
+        builder = "plume_rl.modules:mlp_gaussian_actor"
         actor_kwargs = {
             "obs_dim": obs_dim,
             "in_key": in_key,

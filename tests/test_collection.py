@@ -14,7 +14,7 @@ from torchrl.envs.utils import check_env_specs
 
 from plume_rl.config import ConfigError
 from plume_rl.demos import TRAJ_KEY
-from plume_rl.models import make_primers
+from plume_rl.modules import make_primers
 from plume_rl.training.blocks import ddpg_networks, exploration_module, training_env
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.config import load_recipe

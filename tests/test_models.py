@@ -1,4 +1,4 @@
-"""Network factories (plume_rl.models) and exploration modules (plume_rl.exploration) on the real env."""
+"""Network factories and exploration modules (plume_rl.modules) on the real env."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ from torchrl.modules import set_recurrent_mode
 from torchrl.objectives import ClipPPOLoss, DDPGLoss
 
 from plume_rl.envs.factory import make_env
-from plume_rl.exploration import PlumeEpsilonGreedy, gaussian_exploration, ou_exploration, wrap_heading
-from plume_rl.models import (
+from plume_rl.modules import (
+    PlumeEpsilonGreedy,
+    gaussian_exploration,
     input_dim,
     lstm_actor,
     lstm_critic,
@@ -26,6 +27,8 @@ from plume_rl.models import (
     mlp_critic,
     mlp_gaussian_actor,
     mlp_value,
+    ou_exploration,
+    wrap_heading,
 )
 from plume_rl.transforms.observation import standard_transforms
 

@@ -5,7 +5,7 @@ import math
 import torch
 
 import plume_rl
-from plume_rl.models import mlp_actor, mlp_critic, mlp_gaussian_actor, mlp_value
+from plume_rl.modules import mlp_actor, mlp_critic, mlp_gaussian_actor, mlp_value
 from plume_rl.training.losses import circular_bc_loss, circular_distance, ddpg_loss, ppo_loss
 
 

@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 
 from plume_rl.envs import make_env
-from plume_rl.models import lstm_actor, make_primers, mlp_actor, q_critic
+from plume_rl.modules import lstm_actor, make_primers, mlp_actor, q_critic
 from plume_rl.policies import SurgeCastPolicy
 from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
 from plume_rl.training.losses import masked_bc_loss

@@ -24,8 +24,17 @@ from torchrl.envs import EnvBase
 from plume_rl.demos import collect_demonstrations, read_demonstrations
 from plume_rl.envs import make_env
 from plume_rl.evaluation import check_training_seed, evaluate, write_report
-from plume_rl.exploration import PlumeEpsilonGreedy, gaussian_exploration, ou_exploration
-from plume_rl.models import QCritic, input_dim, lstm_actor, make_primers, mlp_actor, q_critic
+from plume_rl.modules import (
+    PlumeEpsilonGreedy,
+    QCritic,
+    gaussian_exploration,
+    input_dim,
+    lstm_actor,
+    make_primers,
+    mlp_actor,
+    ou_exploration,
+    q_critic,
+)
 from plume_rl.policies.checkpoint import save_policy
 from plume_rl.policies.registry import PolicySpec, resolve_policy
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
@@ -95,10 +104,10 @@ def ddpg_networks(
     obs_dim = input_dim(env, in_key)
     if recurrent:
         kwargs = dict(obs_dim=obs_dim, hidden_size=lstm_hidden, num_layers=actor_layers, head=list(hidden), frame=frame)
-        actor, builder = lstm_actor(**kwargs), "plume_rl.models:lstm_actor"
+        actor, builder = lstm_actor(**kwargs), "plume_rl.modules:lstm_actor"
     else:
         kwargs = dict(obs_dim=obs_dim, in_key=in_key, hidden=list(hidden), frame=frame)
-        actor, builder = mlp_actor(**kwargs), "plume_rl.models:mlp_actor"
+        actor, builder = mlp_actor(**kwargs), "plume_rl.modules:mlp_actor"
     critic = q_critic(
         obs_dim,
         in_key=in_key,

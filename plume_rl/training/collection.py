@@ -57,7 +57,7 @@ class WorkerEnv:
         history: ``(o, a)`` pairs in the observation stack (MLP recipes).
         window: Steps of the detection window.
         overrides: Scenario overrides of the training env.
-        primers: The ``TensorDictPrimer`` transforms of the recurrent networks (:func:`plume_rl.models.make_primers`).
+        primers: The ``TensorDictPrimer`` transforms of the recurrent networks (:func:`plume_rl.modules.make_primers`).
     """
 
     scenario: str

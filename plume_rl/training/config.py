@@ -118,8 +118,8 @@ class ModelConfig:
         critic_layers: LSTM layers of the critic (paper: 3).
         frame: Action frame of the actors (and DDPG critics): ``absolute`` (the paper's: the output is the heading)
             or ``upflow`` (the output, or PPO's Gaussian mean, is the heading relative to the measured upflow
-            direction; see :mod:`plume_rl.models`).
-        critic_hidden: Hidden widths of each Q head of the DDPG critic (:func:`plume_rl.models.q_critic`); empty:
+            direction; see :mod:`plume_rl.modules`).
+        critic_hidden: Hidden widths of each Q head of the DDPG critic (:func:`plume_rl.modules.q_critic`); empty:
             ``hidden``.
         num_q: Q heads of the DDPG critic (2: TD3's clipped double Q; 1: DDPG).
         layer_norm: LayerNorm in the Q heads (RLPD).

@@ -6,7 +6,7 @@ by ``("collector", "mask")``). With ``num_q=1``, ``policy_noise=0`` and ``actor_
 
 **Why not ``torchrl.objectives.TD3Loss``.** For a recurrent critic TorchRL's DDPG/TD3 losses unroll the critic once
 per Q they need (data action, actor action, target action) and start it from a zero state. Here the critic is a
-:class:`~plume_rl.models.QCritic`: an LSTM trunk over the observation, whose state is stored with the data like
+:class:`~plume_rl.modules.QCritic`: an LSTM trunk over the observation, whose state is stored with the data like
 the actor's (R2D2's stored state, Kapturowski et al. 2019), and Q heads on the trunk's embedding and the action. One
 update then unrolls each of the four networks once over ``T`` steps:
 
@@ -35,8 +35,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.modules import set_recurrent_mode
 
-from plume_rl.exploration import wrap_heading
-from plume_rl.models import ACTION_KEY, QCritic
+from plume_rl.modules import ACTION_KEY, QCritic, wrap_heading
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.training.losses import circular_distance, masked_mean
 from plume_rl.training.replay import MASK_KEY, TRAJ_KEY
@@ -48,8 +47,8 @@ class TD3Learner(nn.Module):
     """Actor, critic, their targets and optimisers, and one TD3(+BC) update.
 
     Args:
-        actor: Deterministic actor writing ``action`` (rad), e.g. :func:`plume_rl.models.lstm_actor`.
-        critic: :func:`plume_rl.models.q_critic`.
+        actor: Deterministic actor writing ``action`` (rad), e.g. :func:`plume_rl.modules.lstm_actor`.
+        critic: :func:`plume_rl.modules.q_critic`.
         gamma: Discount.
         tau: Soft target-update rate.
         lr_actor: Adam learning rate of the actor.

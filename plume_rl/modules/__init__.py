@@ -1,0 +1,53 @@
+"""Network and exploration factories: the TorchRL modules the recipes build their actors and critics from."""
+
+from plume_rl.modules.exploration import (
+    HeadingGaussianModule,
+    PlumeEpsilonGreedy,
+    gaussian_exploration,
+    ou_exploration,
+    wrap_heading,
+)
+from plume_rl.modules.lstm import (
+    ACTION_KEY,
+    FLOW_KEY,
+    FRAMES,
+    HEADING_HIGH,
+    HEADING_LOW,
+    QCritic,
+    input_dim,
+    lstm_actor,
+    lstm_critic,
+    lstm_gaussian_actor,
+    lstm_value,
+    make_primers,
+    mlp_actor,
+    mlp_critic,
+    mlp_gaussian_actor,
+    mlp_value,
+    q_critic,
+)
+
+__all__ = [
+    "ACTION_KEY",
+    "FLOW_KEY",
+    "FRAMES",
+    "HEADING_HIGH",
+    "HEADING_LOW",
+    "HeadingGaussianModule",
+    "PlumeEpsilonGreedy",
+    "QCritic",
+    "gaussian_exploration",
+    "input_dim",
+    "lstm_actor",
+    "lstm_critic",
+    "lstm_gaussian_actor",
+    "lstm_value",
+    "make_primers",
+    "mlp_actor",
+    "mlp_critic",
+    "mlp_gaussian_actor",
+    "mlp_value",
+    "ou_exploration",
+    "q_critic",
+    "wrap_heading",
+]
