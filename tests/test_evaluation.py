@@ -11,6 +11,7 @@ import pytest
 import torch
 from torchrl.envs.utils import step_mdp
 
+from plume_rl import modules
 from plume_rl.cli import main
 from plume_rl.evaluation import (
     EVAL_SEED_OFFSET,
@@ -404,6 +405,22 @@ def test_policy_file_round_trip_and_errors(tmp_path):
             load_policy(tmp_path / name)
     with pytest.raises(FileNotFoundError, match="gone.pt"):
         load_policy(tmp_path / "gone.pt")
+
+
+@pytest.mark.parametrize("name", ["mlp_actor", "lstm_actor", "mlp_gaussian_actor", "lstm_gaussian_actor"])
+def test_policy_file_with_an_old_builder_path_still_loads(tmp_path, name):
+    # Files written before the factories moved to plume_rl.modules name them "plume_rl.models:<name>".
+    kwargs = {"obs_dim": 9}
+    torch.manual_seed(0)
+    module = getattr(modules, name)(**kwargs)
+    path = save_policy(
+        tmp_path / "p.pt", module, builder=f"plume_rl.modules:{name}", builder_kwargs=kwargs, transforms={}
+    )
+    torch.save({**torch.load(path, weights_only=True), "builder": f"plume_rl.models:{name}"}, tmp_path / "old.pt")
+    loaded, _, _ = load_policy(tmp_path / "old.pt")
+    assert type(loaded) is type(module)
+    for k, v in module.state_dict().items():
+        assert torch.equal(loaded.state_dict()[k], v)
 
 
 def test_trained_policy_evaluates_through_the_same_path(tmp_path, capsys, monkeypatch):

@@ -17,6 +17,9 @@ key                 value
 
 Only plain values and tensors are stored, so files load with ``torch.load(..., weights_only=True)``: loading a policy
 file runs no pickled code, only the named builder.
+
+A builder whose module has moved is looked up at its new home (``plume_rl.models:mlp_actor``, as files written
+before the network factories moved to :mod:`plume_rl.modules` name it, loads ``plume_rl.modules:mlp_actor``).
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ POLICY_FORMAT = "plume-rl/policy"
 POLICY_VERSION = 1
 
 _KEYS = ("format", "version", "builder", "builder_kwargs", "transforms", "metadata", "state_dict")
+#: Modules of builders that have moved: the old module name → the new one (stored builder names stay loadable).
+_MOVED_MODULES = {"plume_rl.models": "plume_rl.modules"}
 
 
 class PolicyFileError(ValueError):
@@ -59,6 +64,7 @@ def _import_builder(builder: str, path: Path):
     if not isinstance(builder, str) or builder.count(":") != 1 or not all(builder.split(":")):
         raise PolicyFileError(f"{path}: builder must look like 'package.module:function', got {builder!r}")
     module_name, func_name = builder.split(":")
+    module_name = _MOVED_MODULES.get(module_name, module_name)
     try:
         module = importlib.import_module(module_name)
     except ImportError as e:
