@@ -1,0 +1,132 @@
+"""The critic of :class:`plume_rl.training.td3.TD3Learner`: twin Q heads on an optional LSTM trunk.
+
+:func:`q_critic` builds a :class:`QCritic`; its heads read the action in an action frame
+(:mod:`plume_rl.modules.frames`), its trunk is an LSTM of :mod:`plume_rl.modules.lstm`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, TensorDictSequential
+from tensordict.utils import NestedKey
+from torch import nn
+
+from plume_rl.modules.frames import ACTION_KEY, Keys, _action_input, _keys
+from plume_rl.modules.lstm import _lstm
+from plume_rl.modules.mlp import _CatThen, _mlp
+
+__all__ = ["QCritic", "q_critic"]
+
+
+class QCritic(nn.Module):
+    """``num_q`` Q-functions on a shared view of the history: an optional LSTM trunk, then Q heads ``Q_j(z, a)``.
+
+    The trunk (an ``LSTMModule``, or ``None`` for the MLP critic) reads the observation only, so it can run during
+    collection and store its recurrent state with the data, like the actor's. The heads read the trunk's embedding
+    ``z`` (or the observation entries themselves without a trunk) and the action's features. Q at another action is
+    then a head evaluation on the same ``z``, without unrolling the trunk again
+    (:class:`plume_rl.training.td3.TD3Learner`).
+
+    Attributes:
+        trunk: The recurrent trunk (writes :attr:`embed_keys`), or ``None``.
+        heads: One module per Q-function; head ``j`` writes ``("q", str(j))``, shape ``(*B, 1)``.
+        embed_keys: The entries the heads read besides the action.
+    """
+
+    def __init__(
+        self, trunk: TensorDictModuleBase | None, heads: Sequence[TensorDictModuleBase], embed_keys: Sequence[NestedKey]
+    ) -> None:
+        super().__init__()
+        self.trunk = trunk
+        self.heads = nn.ModuleList(heads)
+        self.embed_keys = list(embed_keys)
+
+    def embed(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Runs the trunk (if any) on ``tensordict``, in place; returns it."""
+        return tensordict if self.trunk is None else self.trunk(tensordict)
+
+    def q(self, tensordict: TensorDictBase) -> list[torch.Tensor]:
+        """Every head's Q ``(*B, 1)`` at the ``action`` in ``tensordict`` (the embedding must be there already)."""
+        return [head(tensordict).get(("q", str(j))) for j, head in enumerate(self.heads)]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Embedding, then every head; writes ``state_action_value`` (the first head's Q) too."""
+        qs = self.q(self.embed(tensordict))
+        tensordict.set("state_action_value", qs[0])
+        return tensordict
+
+
+class _LayerNormMLP(nn.Sequential):
+    """Linear → LayerNorm → ReLU blocks, then a linear output (LayerNorm critics, Ball et al. 2023)."""
+
+    def __init__(self, in_dim: int, out_dim: int, hidden: Sequence[int]) -> None:
+        layers: list[nn.Module] = []
+        for width in hidden:
+            layers += [nn.Linear(in_dim, width), nn.LayerNorm(width), nn.ReLU()]
+            in_dim = width
+        super().__init__(*layers, nn.Linear(in_dim, out_dim))
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return super().forward(torch.cat(inputs, dim=-1))
+
+
+def q_critic(
+    obs_dim: int,
+    *,
+    in_key: Keys = "observation",
+    recurrent: bool = False,
+    hidden_size: int = 64,
+    num_layers: int = 1,
+    head: Sequence[int] = (64, 64),
+    num_q: int = 2,
+    layer_norm: bool = True,
+    action_key: NestedKey = ACTION_KEY,
+    rec_key: str = "critic_rec",
+    frame: str = "absolute",
+) -> QCritic:
+    """The critic of :class:`plume_rl.training.td3.TD3Learner`: twin (``num_q``) Q heads, optionally on an LSTM trunk.
+
+    Args:
+        obs_dim: Width of the ``in_key`` entries.
+        in_key: The observation entry (one, for a recurrent trunk) or entries.
+        recurrent: An LSTM trunk over ``in_key`` (state under ``rec_key``; give the env its primer with
+            :func:`~plume_rl.modules.lstm.make_primers`).
+        hidden_size: LSTM hidden size.
+        num_layers: LSTM layers.
+        head: Hidden widths of each Q head.
+        num_q: Q heads (2: TD3's clipped double Q).
+        layer_norm: LayerNorm after every hidden layer of the heads.
+        action_key: The action entry.
+        rec_key: Where the trunk's recurrent state lives.
+        frame: ``"absolute"`` or ``"upflow"``: how the heads read the action (see :mod:`plume_rl.modules.frames`).
+
+    Returns:
+        The :class:`QCritic`.
+    """
+    if num_q < 1:
+        raise ValueError(f"num_q must be >= 1, got {num_q}")
+    prefix = rec_key.removesuffix("_rec")
+    if recurrent:
+        if isinstance(in_key, list):
+            raise ValueError("a recurrent critic reads one observation entry")
+        trunk = _lstm(obs_dim, hidden_size, num_layers, in_key, f"{prefix}_embed", rec_key)
+        embed_keys, embed_dim = [f"{prefix}_embed"], hidden_size
+    else:
+        trunk, embed_keys, embed_dim = None, _keys(in_key), obs_dim
+    heads = []
+    for j in range(num_q):
+        pre, action_in, width = _action_input(frame, action_key, prefix)
+        net = (
+            _LayerNormMLP(embed_dim + width, 1, head)
+            if layer_norm
+            else _CatThen(_mlp(embed_dim + width, 1, head, nn.ReLU))
+        )
+        heads.append(
+            TensorDictSequential(
+                *pre, TensorDictModule(net, in_keys=[*embed_keys, action_in], out_keys=[("q", str(j))])
+            )
+        )
+    return QCritic(trunk, heads, embed_keys)
