@@ -1,0 +1,242 @@
+"""LSTM factories: the paper's recurrent actor and critic (recurrent DDPG), a recurrent value and Gaussian actor (PPO).
+
+The recurrent factories (the paper's LSTM-based DPG, Section V-C and VI-A) are built on
+:class:`torchrl.modules.LSTMModule`: it zeroes its hidden state on the rows where ``is_init`` (written by
+``InitTracker``, part of :func:`plume_rl.transforms.standard_transforms`) is set, reads its state from
+``(rec_key, "h")`` / ``(rec_key, "c")`` and writes the next one to ``("next", rec_key, "h")`` /
+``("next", rec_key, "c")``. Each recurrent network has its own ``rec_key`` (``actor_rec``, ``critic_rec``,
+``value_rec``), so an actor and a critic never share a state. An env must carry the states: append the primers of
+:func:`make_primers` to it (``for p in make_primers(actor): env.append_transform(p)``). Inside a loss, or under
+``with set_recurrent_mode(True)``, the LSTMs process whole ``[B, T]`` sequences, split at every ``is_init``; each
+piece starts from the state *stored* at its first step (recurrent mode does not zero it: the primer's zeros at episode
+starts make this right, so keep the stored states in replay data).
+
+The outputs and action frames are those of the MLP factories (:mod:`plume_rl.modules.mlp`,
+:mod:`plume_rl.modules.frames`).
+
+Typical use::
+
+    env = standard_transforms(make_env("paper", 16))
+    actor = lstm_actor(9)
+    critic = lstm_critic(9)
+    for primer in make_primers(actor, critic):
+        env.append_transform(primer)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.envs import TensorDictPrimer
+from torchrl.modules import LSTMModule, ProbabilisticActor
+
+from plume_rl.modules.frames import ACTION_KEY, _action_input, _heading_output, _probabilistic
+from plume_rl.modules.mlp import _Cat, _gaussian_head, _mlp
+
+__all__ = ["lstm_actor", "lstm_critic", "lstm_gaussian_actor", "lstm_value", "make_primers"]
+
+
+def _lstm(
+    input_size: int, hidden_size: int, num_layers: int, in_key: NestedKey, out_key: NestedKey, rec_key: str
+) -> LSTMModule:
+    """An LSTMModule with its state under ``rec_key`` (``(rec_key, "h")``, ``(rec_key, "c")``)."""
+    h, c = (rec_key, "h"), (rec_key, "c")
+    return LSTMModule(
+        input_size=input_size,
+        hidden_size=hidden_size,
+        num_layers=num_layers,
+        in_keys=[in_key, h, c],
+        out_keys=[out_key, ("next", *h), ("next", *c)],
+    )
+
+
+def lstm_actor(
+    obs_dim: int,
+    *,
+    in_key: NestedKey = "observation",
+    hidden_size: int = 64,
+    num_layers: int = 2,
+    head: Sequence[int] = (64,),
+    activation: type[nn.Module] = nn.ReLU,
+    rec_key: str = "actor_rec",
+    frame: str = "absolute",
+) -> TensorDictSequential:
+    """The paper's actor LSTM: an LSTM with ``num_layers`` (2) layers, then a nonlinear output layer to a heading.
+
+    Args:
+        obs_dim: Width of ``in_key``.
+        in_key: The observation entry.
+        hidden_size: LSTM hidden size.
+        num_layers: Stacked LSTM layers.
+        head: Hidden widths of the MLP between the LSTM and the ``π · tanh`` output.
+        activation: Activation of the head.
+        rec_key: Where the recurrent state lives: ``(rec_key, "h")``, ``(rec_key, "c")``, each
+            ``(*B, num_layers, hidden_size)``.
+        frame: ``"absolute"`` or ``"upflow"`` (see :mod:`plume_rl.modules.frames`; reads ``flow`` too).
+
+    Returns:
+        A module reading ``in_key``, ``is_init`` and the state, writing ``actor_embed``, ``action_param``, ``action``
+        and ``("next", rec_key, "h" / "c")``.
+    """
+    embed = f"{rec_key.removesuffix('_rec')}_embed"
+    return TensorDictSequential(
+        _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
+        TensorDictModule(_mlp(hidden_size, 1, head, activation), in_keys=[embed], out_keys=["action_param"]),
+        *_heading_output(frame),
+    )
+
+
+def lstm_critic(
+    obs_dim: int,
+    *,
+    in_key: NestedKey = "observation",
+    action_key: NestedKey = ACTION_KEY,
+    hidden_size: int = 64,
+    num_layers: int = 3,
+    head: Sequence[int] = (64,),
+    activation: type[nn.Module] = nn.ReLU,
+    rec_key: str = "critic_rec",
+    frame: str = "absolute",
+) -> TensorDictSequential:
+    """The paper's critic LSTM: an LSTM with ``num_layers`` (3) layers over ``obs ⊕ action``, then a nonlinear layer.
+
+    During collection only the actor runs, so the stored critic state stays at the primer's zeros: in the loss (in
+    recurrent mode) the critic starts each sampled sequence from a zero state and unrolls along it.
+
+    Args:
+        obs_dim: Width of ``in_key`` (without the action).
+        in_key: The observation entry.
+        action_key: The action entry (width 1).
+        hidden_size: LSTM hidden size.
+        num_layers: Stacked LSTM layers.
+        head: Hidden widths of the MLP after the LSTM.
+        activation: Activation of the head.
+        rec_key: Where the recurrent state lives; must differ from the actor's.
+        frame: ``"absolute"`` or ``"upflow"`` (the action as ``(cos, sin)`` relative to upflow, see
+            :func:`~plume_rl.modules.mlp.mlp_critic`).
+
+    Returns:
+        A module reading ``in_key``, ``action``, ``is_init`` and the state, writing ``critic_input``,
+        ``critic_embed``, ``state_action_value`` ``(*B, 1)`` and ``("next", rec_key, "h" / "c")``.
+    """
+    prefix = rec_key.removesuffix("_rec")
+    pre, action_in, width = _action_input(frame, action_key, prefix)
+    cat = TensorDictModule(_Cat(), in_keys=[in_key, action_in], out_keys=[f"{prefix}_input"])
+    return TensorDictSequential(
+        *pre,
+        cat,
+        _lstm(obs_dim + width, hidden_size, num_layers, f"{prefix}_input", f"{prefix}_embed", rec_key),
+        TensorDictModule(
+            _mlp(hidden_size, 1, head, activation), in_keys=[f"{prefix}_embed"], out_keys=["state_action_value"]
+        ),
+    )
+
+
+def lstm_value(
+    obs_dim: int,
+    *,
+    in_key: NestedKey = "observation",
+    hidden_size: int = 64,
+    num_layers: int = 1,
+    head: Sequence[int] = (64,),
+    activation: type[nn.Module] = nn.Tanh,
+    rec_key: str = "value_rec",
+) -> TensorDictSequential:
+    """A recurrent state-value function (recurrent PPO).
+
+    Args:
+        obs_dim: Width of ``in_key``.
+        in_key: The observation entry.
+        hidden_size: LSTM hidden size.
+        num_layers: Stacked LSTM layers.
+        head: Hidden widths of the MLP after the LSTM.
+        activation: Activation of the head.
+        rec_key: Where the recurrent state lives; must differ from the actor's.
+
+    Returns:
+        A module writing ``value_embed``, ``state_value`` ``(*B, 1)`` and ``("next", rec_key, "h" / "c")``.
+    """
+    embed = f"{rec_key.removesuffix('_rec')}_embed"
+    return TensorDictSequential(
+        _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
+        TensorDictModule(_mlp(hidden_size, 1, head, activation), in_keys=[embed], out_keys=["state_value"]),
+    )
+
+
+def lstm_gaussian_actor(
+    obs_dim: int,
+    *,
+    in_key: NestedKey = "observation",
+    hidden_size: int = 64,
+    num_layers: int = 1,
+    head: Sequence[int] = (64,),
+    activation: type[nn.Module] = nn.Tanh,
+    distribution: str | None = None,
+    scale_init: float = 1.0,
+    state_dependent_scale: bool = False,
+    rec_key: str = "actor_rec",
+    frame: str = "absolute",
+) -> ProbabilisticActor:
+    """A stochastic recurrent actor (recurrent PPO).
+
+    Args:
+        obs_dim: Width of ``in_key``.
+        in_key: The observation entry.
+        hidden_size: LSTM hidden size.
+        num_layers: Stacked LSTM layers.
+        head: Hidden widths of the MLP after the LSTM.
+        activation: Activation of the head.
+        distribution: ``"tanh_normal"``, ``"normal"`` or ``None`` (see
+            :func:`~plume_rl.modules.mlp.mlp_gaussian_actor`).
+        scale_init: Initial standard deviation (rad).
+        state_dependent_scale: Predict the scale from the LSTM output instead of learning one free parameter.
+        rec_key: Where the recurrent state lives.
+        frame: ``"absolute"`` or ``"upflow"`` (see :func:`~plume_rl.modules.mlp.mlp_gaussian_actor`).
+
+    Returns:
+        A ``ProbabilisticActor`` writing ``loc``, ``scale``, ``action``, ``action_log_prob`` and
+        ``("next", rec_key, "h" / "c")``.
+    """
+    embed = f"{rec_key.removesuffix('_rec')}_embed"
+    module = TensorDictSequential(
+        _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
+        TensorDictModule(
+            _gaussian_head(hidden_size, head, activation, scale_init, state_dependent_scale),
+            in_keys=[embed],
+            out_keys=["loc", "scale"],
+        ),
+    )
+    return _probabilistic(module, distribution=distribution, frame=frame)
+
+
+def make_primers(*modules: nn.Module) -> list[TensorDictPrimer]:
+    """The env primers the recurrent networks in ``modules`` need, one per ``LSTMModule`` found.
+
+    Append each to the env (``env.append_transform(primer)``) after ``InitTracker``, so the recurrent states are in
+    the env's specs, filled with zeros at reset and carried from step to step.
+
+    Args:
+        *modules: Any modules; the ``LSTMModule`` instances inside them are collected (each once).
+
+    Returns:
+        The primers, in the order the LSTMs are found.
+
+    Raises:
+        ValueError: If two LSTMs use the same state keys (an actor and a critic must not share a state).
+    """
+    primers: list[TensorDictPrimer] = []
+    seen: set[int] = set()
+    keys: set = set()
+    for module in modules:
+        for sub in module.modules():
+            if isinstance(sub, LSTMModule) and id(sub) not in seen:
+                seen.add(id(sub))
+                state_keys = set(sub.in_keys[1:3])
+                if state_keys & keys:
+                    raise ValueError(f"two LSTMs share the recurrent state keys {sorted(map(str, state_keys & keys))}")
+                keys |= state_keys
+                primers.append(sub.make_tensordict_primer())
+    return primers
