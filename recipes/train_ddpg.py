@@ -21,7 +21,6 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 
-from plume_rl.modules import make_primers
 from plume_rl.policies.registry import resolve_policy
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes
 from plume_rl.training.blocks import (
@@ -33,7 +32,6 @@ from plume_rl.training.blocks import (
     seed_everything,
     set_aside_finals,
     stored_keys,
-    training_env,
 )
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
@@ -57,7 +55,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     seed = seed_everything(cfg.seed)
 
     # ---- Environment: the standard observation stack (+ the (o, a) history for the memoryless DDPG)
-    env = training_env(
+    env_recipe = WorkerEnv(
         cfg.scenario,
         cfg.env.num_envs,
         seed=seed,
@@ -65,7 +63,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         history=cfg.env.history,
         window=cfg.env.window,
         overrides=cfg.env.training_overrides(),
-    )
+    )  # picklable: each collector worker builds its own copy of it
+    env = env_recipe.build()
     sc = env.scenario
 
     # ---- Networks: LSTM actor (the paper's two layers + head) or MLP actor; twin Q heads on an LSTM trunk or not
@@ -249,16 +248,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         collector = make_collector(
             env,
             policy,
-            worker_env=WorkerEnv(
-                cfg.scenario,
-                cfg.env.num_envs,
-                seed=seed,
-                device=cfg.device,
-                history=cfg.env.history,
-                window=cfg.env.window,
-                overrides=cfg.env.training_overrides(),
-                primers=tuple(make_primers(actor, critic)),
-            ),
+            worker_env=env_recipe.with_primers(actor, critic),
             workers=cfg.collector.workers,
             backend=cfg.collector.backend,
             generator=env.base_env.rng,

@@ -37,7 +37,6 @@ from plume_rl.training.blocks import (
     seed_everything,
     set_aside_finals,
     stored_keys,
-    training_env,
 )
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
@@ -67,7 +66,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     start_time = time.perf_counter()
 
     # ---- env: base env (own generator), standard observation stack, LSTM primers when recurrent ------------
-    env = training_env(
+    env_recipe = WorkerEnv(
         cfg.scenario,
         cfg.env.num_envs,
         seed=seed,
@@ -75,7 +74,8 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         history=cfg.env.history,
         window=cfg.env.window,
         overrides=cfg.env.training_overrides(),
-    )
+    )  # picklable: each collector worker builds its own copy of it
+    env = env_recipe.build()
     base_env = env.base_env
     dt = base_env.scenario.dt
 
@@ -200,16 +200,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     collector = make_collector(
         env,
         actor,
-        worker_env=WorkerEnv(
-            cfg.scenario,
-            cfg.env.num_envs,
-            seed=seed,
-            device=cfg.device,
-            history=cfg.env.history,
-            window=cfg.env.window,
-            overrides=cfg.env.training_overrides(),
-            primers=tuple(make_primers(actor, value)) if cfg.recurrent else (),
-        ),
+        worker_env=env_recipe.with_primers(actor, value) if cfg.recurrent else env_recipe,
         workers=cfg.collector.workers,
         backend=cfg.collector.backend,
         generator=base_env.rng,

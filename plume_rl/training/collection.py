@@ -33,6 +33,7 @@ from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase, Transform
 
 from plume_rl.config import check
+from plume_rl.modules import make_primers
 from plume_rl.training.blocks import seed_everything, training_env
 from plume_rl.training.sections import COLLECTOR_BACKENDS
 
@@ -70,10 +71,9 @@ class WorkerEnv:
     overrides: Mapping[str, Any] | None = None
     primers: tuple[Transform, ...] = ()
 
-    def __call__(self) -> EnvBase:
-        """Seeds this (worker) process and builds the worker's env."""
-        seed_everything(self.seed)
-        env = training_env(
+    def build(self) -> EnvBase:
+        """The env itself, in this process, without the primers: the training process's own env."""
+        return training_env(
             self.scenario,
             self.num_envs,
             seed=self.seed,
@@ -82,6 +82,15 @@ class WorkerEnv:
             window=self.window,
             overrides=self.overrides,
         )
+
+    def with_primers(self, *modules: torch.nn.Module) -> WorkerEnv:
+        """This recipe, with the recurrent primers of ``modules`` (:func:`plume_rl.modules.make_primers`)."""
+        return dataclasses.replace(self, primers=tuple(make_primers(*modules)))
+
+    def __call__(self) -> EnvBase:
+        """Seeds this (worker) process and builds the worker's env, primers appended."""
+        seed_everything(self.seed)
+        env = self.build()
         for primer in self.primers:
             env.append_transform(primer.clone())
         return env
