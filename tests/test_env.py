@@ -240,3 +240,23 @@ def test_set_seed_then_reset_repeats_the_episode():
     b = env.rollout(20, UpflowPolicy(), break_when_any_done=False)
     assert torch.equal(a["next", "position"], b["next", "position"])
     torch.testing.assert_close(a["next", "concentration"], b["next", "concentration"])
+
+
+def test_vehicle_state_lives_in_the_tensordict():
+    # The env reads the vehicle's state from its input (as TorchRL's pendulum): move the vehicle in the tensordict,
+    # wind its timers on, and the step continues from there.
+    env = plume_rl.make_env("steady", 2, seed=0, max_steps=50, lost_after=500.0, **fixed(downstream=30.0))
+    assert {"position", "time", ("vehicle", "since"), ("vehicle", "steps")} <= set(env.state_spec.keys(True, True))
+    td = env.reset()
+    assert (td["vehicle", "steps"] == 0).all() and (td["vehicle", "since"] == 0).all()
+    td["position"] = torch.tensor([[10.0, 20.0], [30.0, 40.0]])
+    td["time"] = torch.tensor([[7.0], [0.0]])
+    td["vehicle", "steps"] = torch.tensor([[49], [3]])
+    out = env.step(td.update(act(env, 0.0)))["next"]
+    step = env.scenario.vehicle_speed * env.scenario.dt
+    torch.testing.assert_close(out["position"], torch.tensor([[10.0 + step, 20.0], [30.0 + step, 40.0]]))
+    assert out["time"].flatten().tolist() == [7.0 + env.scenario.dt, env.scenario.dt]
+    assert out["vehicle", "steps"].flatten().tolist() == [50, 4]
+    assert out["truncated"].flatten().tolist() == [True, False]  # row 0 reached max_steps
+    for name in ("_pos", "_heading", "_time", "_since", "_steps"):
+        assert not hasattr(env, name), name

@@ -20,7 +20,10 @@ from plume_rl.physics import (
     Rect,
     UniformFlow,
     bilinear,
+    draw_sources,
     gaussian_concentration,
+    upflow_heading,
+    wrap_angle,
 )
 
 CPU = torch.device("cpu")
@@ -530,7 +533,7 @@ def test_ring_overwrites_oldest_when_capacity_not_multiple_of_releases():
 
 
 # ---------------------------------------------------------------------------------------------------------------
-# 9. Spin-up and the shared ring pointer.
+# 9. Spin-up alongside running plumes: the ring pointer in the state.
 # ---------------------------------------------------------------------------------------------------------------
 
 
@@ -545,7 +548,7 @@ def test_spin_up_aligns_ring_with_existing_batch(spin_up):
     for _ in range(7):  # move the shared pointer by 7 releases (not a multiple of the capacity 20)
         s1 = plume.step(s1, dt, generator=g)
     src2 = torch.tensor([[5.0, 5.0], [-3.0, 1.0]])
-    s2 = plume.reset(2, dt=dt, generator=g, device=CPU, source=src2)
+    s2 = plume.reset(2, dt=dt, generator=g, device=CPU, source=src2, alongside=s1)
     written = round(spin_up / dt) * n_new  # slots the spin-up wrote
     assert s2["active"].sum(1).tolist() == [min(written, plume.capacity)] * 2
     assert (s2["time"] == 0).all()
@@ -640,3 +643,106 @@ def test_farrell_corner_noise_has_the_stationary_std_at_the_paper_substep():
     n = x.numel()
     expected = noise.stationary_std()
     assert abs(x.std().item() - expected) < 5 * expected / math.sqrt(2 * n) + 0.01 * expected, (x.std(), expected)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 11. A pure core: the model holds no per-episode state, the ring pointer is in the plume state.
+# ---------------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fast_noise", [False, True], ids=["dense-noise", "fast-noise"])
+def test_independent_states_of_one_model_do_not_interfere(fast_noise):
+    params = FilamentParams(release_rate=2.0, max_age=5.0, dispersion=0.3)  # capacity 10: the rings wrap
+    plume = FilamentPlume(UniformFlow(speed=1.0, direction_deg=(0.0, 360.0)), params, BIG, spin_up=2.0)
+    plume.fast_noise = fast_noise
+    attrs = dict(vars(plume))
+    dt = 0.5
+
+    def run(interleave: bool) -> dict:
+        ga, gb = gen(31), gen(32)
+        a = plume.reset(2, dt=dt, generator=ga, device=CPU, source=torch.zeros(2, 2))
+        b = plume.reset(3, dt=dt, generator=gb, device=CPU, source=torch.ones(3, 2))
+        for _ in range(7):
+            a = plume.step(a, dt, generator=ga)
+            if interleave:  # another run on the same model, in between
+                b = plume.step(b, dt, generator=gb)
+        return a
+
+    alone, shared = run(False), run(True)
+    for key in ("pos", "age", "active", "slot", "time"):
+        assert torch.equal(alone[key], shared[key]), key
+    assert vars(plume) == attrs, "the model's attributes changed while it ran"
+
+
+def test_ring_pointer_is_part_of_the_state():
+    params = FilamentParams(release_rate=2.0, max_age=3.5, dispersion=0.0)  # capacity 7, 2 releases per 1 s step
+    plume = FilamentPlume(UniformFlow(), params, BIG, spin_up=0.0)
+    g = gen(33)
+    state = plume.reset(2, dt=1.0, generator=g, device=CPU, source=torch.zeros(2, 2), spin_up=False)
+    assert state["slot"].dtype == torch.long and state["slot"].tolist() == [0, 0]
+    for k in range(1, 6):
+        before = state
+        state = plume.step(state, 1.0, generator=g)
+        assert state["slot"].tolist() == [2 * k % 7] * 2
+        assert before["slot"].tolist() == [2 * (k - 1) % 7] * 2  # the input state is left as it was
+    # the same state stepped again gives the same plume: nothing but the state and the generator matters
+    g1, g2 = gen(34), gen(34)
+    assert torch.equal(plume.step(state, 1.0, generator=g1)["pos"], plume.step(state, 1.0, generator=g2)["pos"])
+    # rows keep their own pointer: a batch of rows from different runs writes each row's own next slots
+    other = plume.step(plume.reset(1, dt=1.0, generator=g, device=CPU, source=torch.zeros(1, 2)), 1.0, generator=g)
+    both = plume.step(torch.cat([state[:1], other], 0), 1.0, generator=g)
+    assert both["slot"].tolist() == [(state["slot"][0].item() + 2) % 7, 4]
+    assert both["age"][1, 2:4].tolist() == [1.0, 0.5] and both["active"][1].sum().item() == 4
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# 12. Geometry: angle wrapping, the upflow heading, the source draw.
+# ---------------------------------------------------------------------------------------------------------------
+
+
+def test_wrap_angle_removes_whole_turns():
+    x = torch.linspace(-math.pi + 1e-6, math.pi - 1e-6, 101, dtype=torch.float64)
+    for k in range(-3, 4):
+        torch.testing.assert_close(wrap_angle(x + 2 * math.pi * k), x, atol=1e-12, rtol=0)
+    y = torch.rand(10_000, generator=gen(35), dtype=torch.float64) * 200 - 100
+    w = wrap_angle(y)
+    assert ((w >= -math.pi) & (w < math.pi)).all()
+    turns = (y - w) / (2 * math.pi)
+    torch.testing.assert_close(turns, turns.round(), atol=1e-9, rtol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_wrap_angle_boundaries(dtype):
+    pi = torch.tensor(math.pi, dtype=dtype)
+    edges = torch.stack([pi, -pi, torch.zeros((), dtype=dtype)])
+    assert wrap_angle(edges).tolist() == [-pi.item(), -pi.item(), 0.0]  # [-π, π): π maps to -π, exactly
+    assert wrap_angle(edges).dtype == dtype
+    # odd multiples of π, rounded: just inside one end of the range or the other
+    odd = wrap_angle(torch.stack([3 * pi, -3 * pi, 5 * pi, -7 * pi]))
+    eps = 16 * torch.finfo(dtype).eps * math.pi
+    assert ((odd.abs() - math.pi).abs() < eps).all() and (odd >= -pi).all() and (odd < pi).all()
+
+
+def test_upflow_heading_of_axis_aligned_flows():
+    flow = 0.3 * torch.tensor([[-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0], [-1.0, -1.0]])
+    torch.testing.assert_close(
+        upflow_heading(flow), torch.tensor([0.0, -math.pi / 2, math.pi / 2, -3 * math.pi / 4, math.pi / 4])
+    )
+    assert upflow_heading(torch.tensor([[0.3, 0.0]])).abs().item() == pytest.approx(math.pi)  # +x flow: ±π
+    assert upflow_heading(flow, keepdim=True).shape == (5, 1)
+    assert upflow_heading(flow.expand(4, 5, 2)).shape == (4, 5)
+
+
+def test_draw_sources_is_uniform_in_the_box_and_reproducible():
+    x, y = (15.0, 45.0), (25.0, 75.0)
+    src = draw_sources(4000, x, y, generator=gen(36))
+    assert src.shape == (4000, 2) and src.dtype == torch.float32
+    assert ((src[:, 0] >= x[0]) & (src[:, 0] <= x[1]) & (src[:, 1] >= y[0]) & (src[:, 1] <= y[1])).all()
+    # uniform: mean at the centre within 5 standard errors (width / sqrt(12 n))
+    for j, (lo, hi) in enumerate((x, y)):
+        se = (hi - lo) / math.sqrt(12 * src.shape[0])
+        assert abs(src[:, j].mean().item() - 0.5 * (lo + hi)) < 5 * se
+    assert torch.equal(src, draw_sources(4000, x, y, generator=gen(36)))
+    assert not torch.equal(src, draw_sources(4000, x, y, generator=gen(37)))
+    fixed = draw_sources(3, (30.0, 30.0), (50.0, 50.0), generator=gen(38))
+    assert torch.equal(fixed, torch.tensor([[30.0, 50.0]] * 3))

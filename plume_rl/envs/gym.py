@@ -98,6 +98,7 @@ class PlumeTracingGymEnv(gymnasium.Env):
             self.scenario = load_scenario(self.scenario, vehicles_per_plume=1)
         self._device = device
         self._spec: Any = None
+        self._state: TensorDict | None = None  # the TorchRL env's last output: the vehicle state the next step reads
         self.torchrl_env = self._build(seed)
         self.max_episode_steps: int = self.scenario.max_steps
         self.observation_space = _observation_space(self.scenario)
@@ -114,9 +115,10 @@ class PlumeTracingGymEnv(gymnasium.Env):
         if seed is not None:
             # A fresh TorchRL env: its generator is seeded and it holds no plume or spare yet, so the episode
             # depends on ``seed`` alone. (``set_seed`` on the old env would not do: its next reset hands over the
-            # spare plume drawn before the seed, and the filament ring pointer it keeps changes summation order.)
+            # spare plume drawn before the seed.)
             self.torchrl_env = self._build(seed)
         td = self.torchrl_env.reset()
+        self._state = td
         return self._obs(td), self._info(td)
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
@@ -126,11 +128,12 @@ class PlumeTracingGymEnv(gymnasium.Env):
             raise ValueError(f"the action is one heading (shape (1,)), got shape {a.shape}")
         if not np.isfinite(a).all():
             raise ValueError(f"the action must be finite, got {a.reshape(-1)[0]!r}")
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
         act = torch.as_tensor(a.reshape(1, 1).copy(), device=self.torchrl_env.device)
-        td = self.torchrl_env.step(
-            TensorDict({"action": act}, batch_size=self.torchrl_env.batch_size, device=self.torchrl_env.device)
-        )
+        td = self.torchrl_env.step(self._state.clone(recurse=False).set("action", act))
         nxt = td["next"]
+        self._state = nxt
         terminated = bool(nxt["terminated"].item())
         truncated = bool(nxt["truncated"].item())
         return self._obs(nxt), float(nxt["reward"].item()), terminated, truncated, self._info(nxt)

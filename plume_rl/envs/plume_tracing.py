@@ -11,7 +11,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from plume_rl.envs.scenario import Scenario, build_plume_model, load_scenario
-from plume_rl.physics import FilamentPlume, PlumeModel
+from plume_rl.physics import PlumeModel, draw_sources, wrap_angle
 
 __all__ = ["OUTCOMES", "PlumeTracingEnv"]
 
@@ -45,7 +45,16 @@ class PlumeTracingEnv(EnvBase):
     ``outcome``               (B, 1)    0 running, 1 found, 2 lost, 3 out, 4 timeout (see :data:`OUTCOMES`)
     ``("truth", "source")``   (B, 2)    the source position (m): ground truth for evaluation and plots,
                                         not for policies
+    ``("vehicle", "since")``  (B, 1)    time since the last detection (s; 0 at reset): the ``lost`` timer
+    ``("vehicle", "steps")``  (B, 1)    steps taken in the episode (int64): the time limit's counter
     ========================  ========  ==================================================================
+
+    ## State
+    The vehicles' state lives in the tensordict, as in TorchRL's ``PendulumEnv``: ``_step`` reads ``position``,
+    ``time`` and the ``vehicle`` entries of its input (the ``state_spec``) and writes their new values, and
+    ``_reset`` writes them for the rows it resets. The ``vehicle`` entries are the env's bookkeeping, not
+    observations for policies. The env object holds the plumes (the physics core's TensorDict,
+    :attr:`plume_state`, shared by the ``K`` vehicles of a plume and by the spares) and the generator.
 
     ## Reward (eq. 28, every value configurable in the scenario's ``reward:`` section)
     ``found`` (+100) on reaching the source within ``success_radius`` during the step; ``out`` (-100) on leaving
@@ -111,13 +120,6 @@ class PlumeTracingEnv(EnvBase):
         self.rng = torch.Generator(device=self.device)
         self.rng.manual_seed(torch.seed() if seed is None else seed)
         self._plume: TensorDict | None = None
-        b = self.batch_size[0]
-        zeros = torch.zeros(b, device=self.device)
-        self._pos = torch.zeros(b, 2, device=self.device)
-        self._heading = zeros.clone()
-        self._time = zeros.clone()
-        self._since = zeros.clone()
-        self._steps = torch.zeros(b, dtype=torch.long, device=self.device)
         self._make_spec()
 
     # ------------------------------------------------------------------ TorchRL skeleton
@@ -125,32 +127,32 @@ class PlumeTracingEnv(EnvBase):
         s = self.scenario
         k, dt = self.vehicles_per_plume, s.dt
         # an angle: wrap into [-pi, pi) rather than clip, so that a policy that overshoots still turns the right way
-        heading = torch.remainder(tensordict.get("action").reshape(-1) + math.pi, 2 * math.pi) - math.pi
-        old = self._pos
+        heading = wrap_angle(tensordict.get("action").reshape(-1))
+        old = tensordict.get("position")
         new = old + (s.vehicle_speed * dt) * torch.stack([heading.cos(), heading.sin()], dim=-1)
         self._plume = self.model.step(self._plume, dt, generator=self.rng)
         self._spare_age += dt
         self._steps_taken += 1
-        self._pos, self._heading = new, heading
-        self._time = self._time + dt
-        self._steps = self._steps + 1
+        time = tensordict.get("time").reshape(-1) + dt
+        steps = tensordict.get(("vehicle", "steps")).reshape(-1) + 1
         conc, flow = self._sense(new)
         detected = conc >= s.sensor.threshold
-        self._since = torch.where(detected, torch.zeros_like(self._since), self._since + dt)
+        since = tensordict.get(("vehicle", "since")).reshape(-1)
+        since = torch.where(detected, torch.zeros_like(since), since + dt)
 
         source = self.model.source(self._active).repeat_interleave(k, dim=0)
         found = _segment_distance(old, new, source) <= s.success_radius
         out = ~self.region.contains(new) & ~found
-        lost = (self._since >= s.lost_after - 1e-6) & ~found & ~out
+        lost = (since >= s.lost_after - 1e-6) & ~found & ~out
         terminated = found | out | lost
-        truncated = (self._steps >= s.max_steps) & ~terminated
+        truncated = (steps >= s.max_steps) & ~terminated
         r = s.reward
         reward = torch.where(detected, r.detection, r.no_detection)
         reward = torch.where(lost, r.lost, reward)
         reward = torch.where(out, r.out, reward)
         reward = torch.where(found, r.found, reward)
         outcome = found.long() * 1 + lost.long() * 2 + out.long() * 3 + truncated.long() * 4
-        return self._observation(conc, flow, detected, outcome, source).update(
+        return self._observation(new, heading, time, since, steps, conc, flow, detected, outcome, source).update(
             {
                 "reward": reward.unsqueeze(-1),
                 "terminated": terminated.unsqueeze(-1),
@@ -174,21 +176,22 @@ class PlumeTracingEnv(EnvBase):
             self._replace_plumes(plume_mask.nonzero().squeeze(-1))
         start = self._draw_starts()
         heading = (torch.rand(b, generator=self.rng, device=self.device) * 2 - 1) * math.pi
-        self._pos = torch.where(mask.unsqueeze(-1), start, self._pos)
-        self._heading = torch.where(mask, heading, self._heading)
-        zero = torch.zeros_like(self._time)
-        self._time = torch.where(mask, zero, self._time)
-        self._since = torch.where(mask, zero, self._since)
-        self._steps = torch.where(mask, torch.zeros_like(self._steps), self._steps)
+        # Every row gets a fresh vehicle state; TorchRL keeps the rows that are not reset from the caller's data
+        # (where they were left by the last step), so their values here are never used.
+        pos = start
+        prev = None if tensordict is None else tensordict.get("position", None)
+        if prev is not None:  # a full tensordict given to reset(): read the other rows where they are
+            pos = torch.where(mask.unsqueeze(-1), start, prev)
+        zero = torch.zeros(b, device=self.device)
+        steps = torch.zeros(b, dtype=torch.long, device=self.device)
         # Only plumes with a reset vehicle need a new reading: TorchRL keeps the other rows from the caller's data.
-        conc, flow = self._sense(self._pos, None if reset is None else mask.view(p, k).any(dim=1))
+        conc, flow = self._sense(pos, None if reset is None else mask.view(p, k).any(dim=1))
         detected = conc >= self.scenario.sensor.threshold
         source = self.model.source(self._active).repeat_interleave(k, dim=0)
         outcome = torch.zeros(b, dtype=torch.long, device=self.device)
         false = torch.zeros(b, 1, dtype=torch.bool, device=self.device)
-        return self._observation(conc, flow, detected, outcome, source).update(
-            {"terminated": false, "truncated": false.clone(), "done": false.clone()}
-        )
+        obs = self._observation(pos, heading, zero, zero.clone(), steps, conc, flow, detected, outcome, source)
+        return obs.update({"terminated": false, "truncated": false.clone(), "done": false.clone()})
 
     def _make_spec(self) -> None:
         b, dev = self.batch_size[0], self.device
@@ -202,6 +205,21 @@ class PlumeTracingEnv(EnvBase):
             time=Unbounded(shape=(b, 1), dtype=f32, device=dev),
             outcome=Categorical(len(OUTCOMES), shape=(b, 1), dtype=torch.long, device=dev),
             truth=Composite(source=Unbounded(shape=(b, 2), dtype=f32, device=dev), shape=(b,), device=dev),
+            vehicle=Composite(
+                since=Unbounded(shape=(b, 1), dtype=f32, device=dev),
+                steps=Unbounded(shape=(b, 1), dtype=torch.long, device=dev),
+                shape=(b,),
+                device=dev,
+            ),
+            shape=(b,),
+            device=dev,
+        )
+        # What _step reads besides the action: the vehicles' state, carried from one step to the next by TorchRL.
+        obs = self.observation_spec
+        self.state_spec = Composite(
+            position=obs["position"].clone(),
+            time=obs["time"].clone(),
+            vehicle=obs["vehicle"].clone(),
             shape=(b,),
             device=dev,
         )
@@ -216,8 +234,6 @@ class PlumeTracingEnv(EnvBase):
         # A new seed starts everything afresh (spares included), so that set_seed(s); reset() repeats an episode.
         self.rng.manual_seed(torch.seed() if seed is None else seed)
         self._plume = None
-        if isinstance(self.model, FilamentPlume):
-            self.model.rewind()
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -244,31 +260,36 @@ class PlumeTracingEnv(EnvBase):
         if m:
             spare_rows = ready[:m] + p
             self._plume[idx[:m]] = self._plume[spare_rows]
-            self._plume[spare_rows] = self._new_plumes(m, spin_up=False)
+            self._plume[spare_rows] = self._new_plumes(m, spin_up=False, alongside=self._plume)
             self._spare_age[ready[:m]] = 0.0
         short = idx.numel() - m
         self._plumes_replaced += idx.numel()
         if short:
-            self._plume[idx[m:]] = self._new_plumes(short)
+            self._plume[idx[m:]] = self._new_plumes(short, alongside=self._plume)
             rate = self._plumes_replaced / max(self._steps_taken, 1)
             target = math.ceil(1.25 * rate * spin / self.scenario.dt)
             grow = min(short, target - self.spare_plumes, self.max_spare_plumes - self.spare_plumes)
             if grow > 0:
-                self._plume = torch.cat([self._plume, self._new_plumes(grow, spin_up=False)], dim=0)
+                self._plume = torch.cat(
+                    [self._plume, self._new_plumes(grow, spin_up=False, alongside=self._plume)], dim=0
+                )
                 self._spare_age = torch.cat([self._spare_age, torch.zeros(grow)])
                 self.spare_plumes += grow
 
-    def _new_plumes(self, n: int, spin_up: bool = True) -> TensorDict:
-        """``n`` fresh plume realisations with sources drawn from the scenario."""
+    def _new_plumes(self, n: int, spin_up: bool = True, alongside: TensorDict | None = None) -> TensorDict:
+        """``n`` fresh plume realisations with sources drawn from the scenario, to join ``alongside`` if given."""
         src_cfg = self.scenario.source
         source = None
         if self.scenario.plume.model == "filaments":
-            u = torch.rand(n, 2, generator=self.rng, device=self.device)
-            lo = torch.tensor([src_cfg.x[0], src_cfg.y[0]], device=self.device)
-            hi = torch.tensor([src_cfg.x[1], src_cfg.y[1]], device=self.device)
-            source = lo + (hi - lo) * u
+            source = draw_sources(n, src_cfg.x, src_cfg.y, generator=self.rng, device=self.device)
         return self.model.reset(
-            n, dt=self.scenario.dt, generator=self.rng, device=self.device, source=source, spin_up=spin_up
+            n,
+            dt=self.scenario.dt,
+            generator=self.rng,
+            device=self.device,
+            source=source,
+            spin_up=spin_up,
+            alongside=alongside,
         )
 
     def _draw_starts(self) -> torch.Tensor:
@@ -316,22 +337,29 @@ class PlumeTracingEnv(EnvBase):
 
     def _observation(
         self,
+        pos: torch.Tensor,
+        heading: torch.Tensor,
+        time: torch.Tensor,
+        since: torch.Tensor,
+        steps: torch.Tensor,
         conc: torch.Tensor,
         flow: torch.Tensor,
         detected: torch.Tensor,
         outcome: torch.Tensor,
         source: torch.Tensor,
     ) -> TensorDict:
+        """The env's output from the vehicle state (``pos`` ``(B, 2)``, the others ``(B,)``) and the readings."""
         return TensorDict(
             {
-                "position": self._pos.clone(),
-                "heading": self._heading.unsqueeze(-1),
+                "position": pos,
+                "heading": heading.unsqueeze(-1),
                 "flow": flow,
                 "concentration": conc.unsqueeze(-1),
                 "detection": detected.to(torch.float32).unsqueeze(-1),
-                "time": self._time.unsqueeze(-1),
+                "time": time.unsqueeze(-1),
                 "outcome": outcome.unsqueeze(-1),
                 "truth": {"source": source},
+                "vehicle": {"since": since.unsqueeze(-1), "steps": steps.unsqueeze(-1)},
             },
             batch_size=self.batch_size,
             device=self.device,

@@ -293,6 +293,7 @@ class RecordedPlume(_Replay):
         device: torch.device,
         source: torch.Tensor | None = None,
         spin_up: bool = True,
+        alongside: TensorDict | None = None,
     ) -> TensorDict:
         """Episode starts at random times of the record; the source is the recorded one.
 
@@ -303,6 +304,7 @@ class RecordedPlume(_Replay):
             device: Device of the state.
             source: Must be ``None``: a recorded plume's source is fixed by the file.
             spin_up: Unused: a recording needs no spin-up.
+            alongside: Unused: every row replays the record on its own clock.
         """
         if source is not None:
             raise ValueError("RecordedPlume: the source position comes from the file and cannot be drawn")

@@ -8,6 +8,8 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
+from plume_rl.physics.geometry import upflow_heading
+
 __all__ = ["RandomHeadingPolicy", "UpflowPolicy"]
 
 
@@ -23,7 +25,7 @@ class UpflowPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Writes the upflow heading."""
         flow = tensordict.get("flow")
-        tensordict.set("action", torch.atan2(-flow[..., 1:2], -flow[..., 0:1]))
+        tensordict.set("action", upflow_heading(flow, keepdim=True))
         return tensordict
 
 

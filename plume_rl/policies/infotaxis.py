@@ -54,6 +54,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
+from plume_rl.physics.geometry import wrap_angle
 from plume_rl.policies.base import PlumePolicy
 from plume_rl.policies.blocks import BlockGrid
 
@@ -188,7 +189,7 @@ class InfotaxisPolicy(PlumePolicy):
         self.wind_tau = wind_tau
         self.generator = torch.Generator().manual_seed(seed)
         angles = torch.arange(n_headings, dtype=torch.float32) * (2 * math.pi / n_headings)
-        self.headings = torch.remainder(angles + math.pi, 2 * math.pi) - math.pi
+        self.headings = wrap_angle(angles)
         self.moves = self.step_length * torch.stack([self.headings.cos(), self.headings.sin()], dim=-1)
         r = sc.rect
         if prior == "source_box":

@@ -28,17 +28,13 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
 
+from plume_rl.physics.geometry import upflow_heading, wrap_angle
 from plume_rl.policies.base import PlumePolicy
 
 __all__ = ["SurgeCastPolicy"]
 
 #: Modes of the state machine, as stored in :attr:`SurgeCastPolicy.mode`.
 FIND, SURGE, CAST = 0, 1, 2
-
-
-def _wrap(angle: torch.Tensor) -> torch.Tensor:
-    """Wraps angles (rad) into ``[-π, π)``."""
-    return torch.remainder(angle + math.pi, 2 * math.pi) - math.pi
 
 
 class SurgeCastPolicy(PlumePolicy):
@@ -141,7 +137,7 @@ class SurgeCastPolicy(PlumePolicy):
         self.side = torch.where(mask, 1.0, self.side)
         # first zigzag leg: half a leg, towards the side of upflow the vehicle's random initial heading points to;
         # a function of what the vehicle observes, not of its row in the batch, so that a learner can imitate it
-        up = torch.atan2(-flow[:, 1], -flow[:, 0])
+        up = upflow_heading(flow)
         cross = torch.sin(tensordict.get("heading").reshape(-1) - up)
         first = torch.where(cross >= 0, 1.0, -1.0)
         self.sign = torch.where(mask, first, self.sign)
@@ -160,8 +156,8 @@ class SurgeCastPolicy(PlumePolicy):
 
         alpha = 1.0 - math.exp(-self.dt / self.flow_tau)
         self.mean_flow = self.mean_flow + alpha * (flow - self.mean_flow)
-        up_now = torch.atan2(-flow[:, 1], -flow[:, 0])
-        up_mean = torch.atan2(-self.mean_flow[:, 1], -self.mean_flow[:, 0])
+        up_now = upflow_heading(flow)
+        up_mean = upflow_heading(self.mean_flow)
 
         # a detection: surge; a re-acquisition while casting sets the side the plume lies on
         self.side = torch.where(detected & (self.mode == CAST), self.sign, self.side)
@@ -195,4 +191,4 @@ class SurgeCastPolicy(PlumePolicy):
             up_now + self.surge_offset * self.side,
             torch.where(cast, up_mean + self.sign * cast_angle, up_mean + self.sign * self.find_angle),
         )
-        return _wrap(heading).unsqueeze(-1)
+        return wrap_angle(heading).unsqueeze(-1)
