@@ -20,7 +20,7 @@ import torch
 from tensordict import TensorDict
 
 from plume_rl.envs.scenario import Scenario, build_plume_model, load_scenario
-from plume_rl.physics import PlumeModel, Recording, save_recording
+from plume_rl.physics import PlumeModel, Recording, draw_sources, save_recording
 
 __all__ = ["grid_points", "record", "record_plume", "simulate"]
 
@@ -82,9 +82,7 @@ def simulate(
         raise ValueError(f"steps must be >= 1, got {steps}")
     model = build_plume_model(sc)
     gen = torch.Generator().manual_seed(seed)
-    lo = torch.tensor([sc.source.x[0], sc.source.y[0]])
-    hi = torch.tensor([sc.source.x[1], sc.source.y[1]])
-    source = lo + (hi - lo) * torch.rand(1, 2, generator=gen)
+    source = draw_sources(1, sc.source.x, sc.source.y, generator=gen)
     state = model.reset(1, dt=sc.dt, generator=gen, device=torch.device("cpu"), source=source, spin_up=spin_up)
     yield model, state
     for _ in range(steps):

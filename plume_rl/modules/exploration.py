@@ -24,12 +24,14 @@ from torchrl.data import Composite, TensorSpec
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule
 
+from plume_rl.physics.geometry import wrap_angle
+
 __all__ = ["HeadingGaussianModule", "PlumeEpsilonGreedy", "gaussian_exploration", "ou_exploration", "wrap_heading"]
 
 
 def wrap_heading(heading: torch.Tensor) -> torch.Tensor:
-    """Wraps headings (rad) into ``[-π, π]``."""
-    return torch.atan2(torch.sin(heading), torch.cos(heading))
+    """Wraps headings (rad) into ``[-π, π)`` (:func:`plume_rl.physics.geometry.wrap_angle`)."""
+    return wrap_angle(heading)
 
 
 def _exploring() -> bool:

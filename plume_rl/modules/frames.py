@@ -25,6 +25,8 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhModule, TanhNormal
 
+from plume_rl.physics.geometry import upflow_heading, wrap_angle
+
 __all__ = ["ACTION_KEY", "FLOW_KEY", "FRAMES", "HEADING_HIGH", "HEADING_LOW", "input_dim"]
 
 #: The action entry every actor writes: the heading (rad).
@@ -71,15 +73,14 @@ def _check_frame(frame: str) -> None:
 
 def _upflow(flow: torch.Tensor) -> torch.Tensor:
     """The upflow direction ``atan2(-u_y, -u_x)`` (rad), shape ``(*B, 1)``, of flow readings ``(*B, 2)`` (m/s)."""
-    return torch.atan2(-flow[..., 1:2], -flow[..., 0:1])
+    return upflow_heading(flow, keepdim=True)
 
 
 class _UpflowHeading(nn.Module):
     """``wrap(atan2(-u_y, -u_x) + relative)``: a heading relative to the upflow direction, made absolute (rad)."""
 
     def forward(self, flow: torch.Tensor, relative: torch.Tensor) -> torch.Tensor:
-        heading = _upflow(flow) + relative
-        return torch.atan2(torch.sin(heading), torch.cos(heading))
+        return wrap_angle(_upflow(flow) + relative)
 
 
 class _UpflowLoc(nn.Module):
