@@ -77,6 +77,12 @@ def _configure(model: Any, spec: dict[str, Any]) -> None:
         if not hasattr(model, "fast_noise"):
             raise SystemExit("this plume model has no fast_noise option")
         model.fast_noise = True
+    if spec.get("fused"):
+        from plume_rl.physics import fused
+
+        if not fused.AVAILABLE or not hasattr(model, "fused"):
+            raise SystemExit("the fused kernels need numba (pip install 'plume-rl[fast]')")
+        model.fused = True
 
 
 def _time_env(env: Any, steps: int | None, repeats: int, budget_s: float) -> tuple[list[float], int, float]:
@@ -245,6 +251,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=torch_threads_default(), help="torch intra-op threads")
     ap.add_argument("--compile", action="store_true", help="FilamentPlume compile=True (torch.compile'd kernels)")
     ap.add_argument("--fast-noise", action="store_true", help="FilamentPlume fast_noise=True (active-only draws)")
+    ap.add_argument("--fused", action="store_true", help="FilamentPlume fused=True (the Numba loops)")
     ap.add_argument("--check", action="store_true", help="only check compiled vs eager results and exit")
     ap.add_argument("--json", default=None, help="also write the raw results to this file")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -261,6 +268,7 @@ def main(argv: list[str] | None = None) -> None:
         "threads": args.threads,
         "compile": args.compile,
         "fast_noise": args.fast_noise,
+        "fused": args.fused,
     }
     if args.check:
         check()
@@ -269,6 +277,7 @@ def main(argv: list[str] | None = None) -> None:
     results = []
     print(
         f"scenario paper, {args.threads} threads, compile={args.compile}, fast_noise={args.fast_noise}, "
+        f"fused={args.fused}, "
         f"medians of {args.repeats} repeats"
     )
     print()
@@ -293,8 +302,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.core:
         print()
         hdr = (
-            f"{'plumes':>9} {'slots':>8} {'core filament-steps/s':>22} {'ms/step':>8} {'active':>7} {'peak RSS':>9} "
-            f"{'warm-up':>8}"
+            f"{'plumes':>9} {'slots':>8} {'core filament-steps/s':>22} {'live filament-steps/s':>22} {'ms/step':>8} "
+            f"{'active':>7} {'peak RSS':>9} {'warm-up':>8}"
         )
         print(hdr)
         print("-" * len(hdr))
@@ -309,13 +318,14 @@ def main(argv: list[str] | None = None) -> None:
             slots = c["capacity"] * p
             ms = slots / statistics.median(c["rates"]) * 1e3
             print(
-                f"{p:>9} {slots:>8} {_fmt_rate(c['rates']):>22} {ms:>8.2f} {c['active']:>6.0%} "
+                f"{p:>9} {slots:>8} {_fmt_rate(c['rates']):>22} {_fmt_rate([r * c['active'] for r in c['rates']]):>22} "
+                f"{ms:>8.2f} {c['active']:>6.0%} "
                 f"{r['rss_mib']:>5.0f} MiB {c['warm_s']:>6.1f} s",
                 flush=True,
             )
     print()
     print(
-        "(core: every ring slot counted, capacity x plumes per step; 'active' = share of slots holding a filament; "
+        "(core: every ring slot counted, capacity x plumes per step; live: the slots holding a filament ('active'); "
         "build = make_env; warm-up = first reset (plume spin-up) + 3 steps, incl. any compilation; "
         f"total wall time {time.perf_counter() - t_start:.0f} s)"
     )

@@ -86,6 +86,8 @@ class PlumeConfig(FilamentParams):
         spin_up: Simulated time before ``t = 0`` so that a plume exists at the start [s].
         compile: Run the filament kernel under ``torch.compile`` (about 2x faster for many plumes, ~30 s warm-up).
         fast_noise: Draw random-walk normals only for live filaments (same statistics, about half the draws).
+        fused: Run the filament step and the concentration as fused loops over the live filaments (Numba; another
+            random stream with the same statistics; see :mod:`plume_rl.physics.fused`).
     """
 
     model: Literal["filaments", "recorded"] = "filaments"
@@ -93,6 +95,7 @@ class PlumeConfig(FilamentParams):
     spin_up: float = 120.0
     compile: bool = False
     fast_noise: bool = False
+    fused: bool = False
 
     def to_params(self) -> FilamentParams:
         """The filament parameters alone, for :class:`~plume_rl.physics.FilamentPlume`."""
@@ -294,7 +297,7 @@ def build_plume_model(scenario: Scenario, device: str = "cpu") -> PlumeModel:
             raise ConfigError(f"'flow' in scenario '{scenario.name}': {e}") from e
     try:
         model = FilamentPlume(
-            flow, p.to_params(), region, spin_up=p.spin_up, compile=p.compile, fast_noise=p.fast_noise
+            flow, p.to_params(), region, spin_up=p.spin_up, compile=p.compile, fast_noise=p.fast_noise, fused=p.fused
         )
         model.releases_per_step(scenario.dt)
     except ValueError as e:

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 
+from plume_rl.physics import fused as fused_kernels
 from plume_rl.physics.euler_maruyama import advance_on_grid, advance_with_velocity
 from plume_rl.physics.flow import FarrellFlow, Flow, fast_tensordict, upwind_substep_fused
 from plume_rl.physics.gaussian_sum import culled_concentration, filament_concentration
@@ -117,6 +118,11 @@ class FilamentPlume:
             positions are never used again), so a plume that has filled its region needs about half the draws, with
             the same statistics for every active filament. With ``False``, a dense ``torch.randn(B, N + n_new, 2)``
             block is drawn per step: the random stream of the original implementation, bit for bit.
+        fused: Run the step (on a :class:`~plume_rl.physics.flow.FarrellFlow`) and the concentration as the fused
+            loops of :mod:`plume_rl.physics.fused` (Numba, CPU): one pass over the live filaments, so switched-off
+            slots cost nothing. Their random walk comes from a counter-based generator keyed from ``generator``
+            (same statistics, another stream than ``torch.randn``'s). Needs Numba (``pip install
+            "plume-rl[fast]"``); other flows and devices keep the torch kernels.
     """
 
     #: Smallest ``B * N`` run by the compiled kernels when ``compile`` is on (single plumes always stay eager, so
@@ -132,6 +138,7 @@ class FilamentPlume:
         *,
         compile: bool = False,
         fast_noise: bool = False,
+        fused: bool = False,
     ) -> None:
         if spin_up < 0:
             raise ValueError(f"FilamentPlume.spin_up must be >= 0, got {spin_up}")
@@ -141,6 +148,9 @@ class FilamentPlume:
         self.spin_up_time = spin_up
         self.compile = compile
         self.fast_noise = fast_noise
+        if fused and not fused_kernels.AVAILABLE:
+            raise ValueError('FilamentPlume(fused=True) needs Numba: pip install "plume-rl[fast]"')
+        self.fused = fused
 
     def set_compile(self, enabled: bool = True) -> None:
         """Switches the compiled kernels on or off (see the ``compile`` argument)."""
@@ -246,10 +256,14 @@ class FilamentPlume:
         b, n, _ = pos.shape
         dev = pos.device
         # Random numbers, all from `generator`: the flow's first, then the filaments' random walk and releases.
-        if self.compile and isinstance(self.flow, FarrellFlow) and b >= 8:
+        if self._fused_on(pos):
+            flow = self.flow.step_with(fstate, dt, generator=generator, stencil=fused_kernels.upwind_substep_fused)
+        elif self.compile and isinstance(self.flow, FarrellFlow) and b >= 8:
             flow = self.flow.step_with(fstate, dt, generator=generator, stencil=_compiled_stencil)
         else:
             flow = self.flow.step(fstate, dt, generator=generator)
+        if self._fused_on(pos):
+            return self._step_fused(state, flow, dt, n_new, generator)
         if self.fast_noise:
             # One normal pair per active filament, in slot order, and a pair of zeros; then the releases' pairs.
             csum = active.reshape(-1).cumsum(0)
@@ -300,6 +314,45 @@ class FilamentPlume:
             state.device,
         )
 
+    def _fused_on(self, pos: torch.Tensor) -> bool:
+        return self.fused and pos.device.type == "cpu" and isinstance(self.flow, FarrellFlow)
+
+    def _step_fused(
+        self, state: TensorDict, flow: TensorDict, dt: float, n_new: int, generator: torch.Generator
+    ) -> TensorDict:
+        """The filament part of :meth:`step`, by :func:`~plume_rl.physics.fused.advance_on_grid_fused`."""
+        p, r, slot = self.params, self.region, state["slot"]
+        m = p.region_margin
+        key = int(torch.randint(-(2**63), 2**63 - 1, (), generator=generator, device=generator.device))
+        pos, age, active = fused_kernels.advance_on_grid_fused(
+            state["pos"],
+            state["age"],
+            state["active"],
+            state["flow"]["uv"],
+            state["source"],
+            slot,
+            key,
+            dt=dt,
+            sigma=p.dispersion,
+            bounds=(r.x_min - m, r.x_max + m, r.y_min - m, r.y_max + m),
+            origin=self.flow.origin,
+            spacing=self.flow.spacing,
+            n_new=n_new,
+        )
+        return fast_tensordict(
+            {
+                "flow": flow,
+                "pos": pos,
+                "age": age,
+                "active": active,
+                "source": state["source"],
+                "time": state["time"] + dt,
+                "slot": (slot + n_new).remainder_(self.capacity),
+            },
+            state.batch_size,
+            state.device,
+        )
+
     def spin_up(self, state: TensorDict, duration: float, dt: float, *, generator: torch.Generator) -> TensorDict:
         """Runs fresh plumes for ``duration`` seconds, ending at the ring slot they were made with.
 
@@ -344,6 +397,10 @@ class FilamentPlume:
         p = self.params
         pos, age, active = state["pos"], state["age"], state["active"]
         b, k, n = points.shape[0], points.shape[1], pos.shape[1]
+        if self._fused_on(pos):
+            return fused_kernels.filament_concentration_fused(
+                points, pos, age, active, p.initial_size**2, p.growth_rate, p.amount
+            ).to(points.dtype)
         if k >= 4 and n >= 2 * _BLOCK and b * k * n >= _CULL_MIN_PAIRS:
             # Several points per plume (e.g. K vehicles): skip the blocks of filaments out of reach of each point.
             return culled_concentration(
