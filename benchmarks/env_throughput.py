@@ -58,7 +58,9 @@ def _policy(td: Any) -> Any:
 def _make(plumes: int, k: int, spec: dict[str, Any], transforms: bool) -> Any:
     import plume_rl
 
-    env = plume_rl.make_env("paper", num_envs=plumes * k, seed=0, vehicles_per_plume=k)
+    env = plume_rl.make_env(
+        "paper", num_envs=plumes * k, seed=0, vehicles_per_plume=k, episodes_per_plume=spec.get("episodes_per_plume", 1)
+    )
     _configure(env.model, spec)
     if transforms:
         from plume_rl.transforms import standard_transforms
@@ -85,10 +87,24 @@ def _configure(model: Any, spec: dict[str, Any]) -> None:
         model.fused = True
 
 
+def _warmup_steps(env: Any) -> int:
+    """Steps before timing: 3, or, with a spare-plume pool (K = 1), until the pool has grown to the reset rate.
+
+    The pool starts at ``P`` spares and grows as episodes end (``PlumeTracingEnv._replace_plumes``); until it
+    matches the reset rate, missing plumes are spun up on the spot, which a long training run no longer pays.
+    Five spin-ups' worth of steps settles it on ``paper``.
+    """
+    base = getattr(env, "base_env", env)
+    if getattr(base, "max_spare_plumes", 0) == 0:
+        return 3
+    return 3 + int(5 * base.model.spin_up_time / base.scenario.dt)
+
+
 def _time_env(env: Any, steps: int | None, repeats: int, budget_s: float) -> tuple[list[float], int, float]:
     """Agent-steps/s of ``repeats`` timed runs of ``steps`` env steps (chosen from ``budget_s`` if ``None``).
 
-    Also returns the warm-up time (the first reset and 3 steps: where the compiled kernels get compiled).
+    Also returns the warm-up time (the first reset and :func:`_warmup_steps` steps: where the compiled kernels get
+    compiled, and the spare-plume pool grows to the reset rate).
     """
     import torch
 
@@ -105,7 +121,7 @@ def _time_env(env: Any, steps: int | None, repeats: int, budget_s: float) -> tup
         return time.perf_counter() - t0
 
     with torch.inference_mode():
-        run(3)  # warm-up (first calls, lazy compilation)
+        run(_warmup_steps(env))  # warm-up (first calls, lazy compilation, the spare pool)
         warm = time.perf_counter() - t0
         if steps is None:
             per = run(5) / 5
@@ -252,6 +268,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--compile", action="store_true", help="FilamentPlume compile=True (torch.compile'd kernels)")
     ap.add_argument("--fast-noise", action="store_true", help="FilamentPlume fast_noise=True (active-only draws)")
     ap.add_argument("--fused", action="store_true", help="FilamentPlume fused=True (the Numba loops)")
+    ap.add_argument("--episodes-per-plume", type=int, default=1, help="the scenario's episodes_per_plume")
     ap.add_argument("--check", action="store_true", help="only check compiled vs eager results and exit")
     ap.add_argument("--json", default=None, help="also write the raw results to this file")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -269,6 +286,7 @@ def main(argv: list[str] | None = None) -> None:
         "compile": args.compile,
         "fast_noise": args.fast_noise,
         "fused": args.fused,
+        "episodes_per_plume": args.episodes_per_plume,
     }
     if args.check:
         check()
@@ -277,7 +295,7 @@ def main(argv: list[str] | None = None) -> None:
     results = []
     print(
         f"scenario paper, {args.threads} threads, compile={args.compile}, fast_noise={args.fast_noise}, "
-        f"fused={args.fused}, "
+        f"fused={args.fused}, episodes_per_plume={args.episodes_per_plume}, "
         f"medians of {args.repeats} repeats"
     )
     print()
@@ -326,7 +344,8 @@ def main(argv: list[str] | None = None) -> None:
     print()
     print(
         "(core: every ring slot counted, capacity x plumes per step; live: the slots holding a filament ('active'); "
-        "build = make_env; warm-up = first reset (plume spin-up) + 3 steps, incl. any compilation; "
+        "build = make_env; warm-up = first reset (plume spin-up) + 3 steps (K = 1: + 5 spin-ups, until the spare pool "
+        "matches the reset rate), incl. any compilation; "
         f"total wall time {time.perf_counter() - t_start:.0f} s)"
     )
     if args.json:

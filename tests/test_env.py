@@ -260,3 +260,22 @@ def test_vehicle_state_lives_in_the_tensordict():
     assert out["truncated"].flatten().tolist() == [True, False]  # row 0 reached max_steps
     for name in ("_pos", "_heading", "_time", "_since", "_steps"):
         assert not hasattr(env, name), name
+
+
+def test_a_plume_serves_episodes_per_plume_episodes_then_is_redrawn():
+    env = plume_rl.make_env("steady", 3, seed=0, episodes_per_plume=2, max_steps=4, plume={"spin_up": 5.0})
+    td = env.reset()
+    sources = [td["truth", "source"].clone()]
+    for _ in range(3):  # three episodes, every row truncated at step 4 (partial resets of all rows together)
+        for _ in range(4):
+            td["action"] = torch.zeros(3, 1)
+            _, td = env.step_and_maybe_reset(td)
+        sources.append(td["truth", "source"].clone())
+    assert torch.equal(sources[1], sources[0])  # the second episode runs on the same plume
+    assert not torch.equal(sources[2], sources[1])  # the third on a new one
+    assert torch.equal(sources[3], sources[2])
+    assert (td["time"] == 0).all() and (td["vehicle", "steps"] == 0).all()  # a new episode nonetheless
+    full = env.reset()  # a full reset always redraws
+    assert not torch.equal(full["truth", "source"], sources[3])
+    with pytest.raises(ValueError, match="episodes_per_plume"):
+        plume_rl.make_env("steady", 1, episodes_per_plume=0)

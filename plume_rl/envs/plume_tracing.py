@@ -68,7 +68,9 @@ class PlumeTracingEnv(EnvBase):
     On each reset the source is drawn from the scenario's ``source`` box, the flow realisation is drawn anew and the
     plume is spun up for ``plume.spin_up`` seconds; the vehicle starts downstream of the source (``start``). With
     ``K > 1``, a plume is redrawn only when all its ``K`` vehicles reset together (e.g. on a full reset); a vehicle
-    that resets alone restarts on its running plume.
+    that resets alone restarts on its running plume. With the scenario's ``episodes_per_plume`` ``E > 1``, a plume
+    whose vehicles reset together in a partial reset is redrawn only every ``E``-th time: the next episode starts
+    anew (start, heading, timers) on the running plume, whose source stays. A full reset always redraws every plume.
 
     Spinning up a plume takes ``spin_up / dt`` physics steps. So that a partial reset does not stall the batch, the
     env simulates ``spare_plumes`` extra plumes alongside the active ones, in the same batched step; a reset plume is
@@ -81,8 +83,8 @@ class PlumeTracingEnv(EnvBase):
         vehicles_per_plume: ``K``; defaults to the scenario's.
         device: Torch device.
         seed: Seed of the env's generator; ``None`` draws one from torch's default generator.
-        spare_plumes: Plumes simulated ahead for partial resets; default ``P`` when ``K == 1`` and the plume
-            needs a spin-up, else 0. The pool grows (up to ``4 P``) when resets outpace it.
+        spare_plumes: Plumes simulated ahead for partial resets; default ``ceil(P / episodes_per_plume)`` when
+            ``K == 1`` and the plume needs a spin-up, else 0. The pool grows (up to ``4 P``) when resets outpace it.
     """
 
     batch_locked = True
@@ -108,7 +110,7 @@ class PlumeTracingEnv(EnvBase):
         self.model: PlumeModel = build_plume_model(self.scenario, device=str(self.device))
         if spare_plumes is None:
             needs = self.vehicles_per_plume == 1 and self.model.spin_up_time > 0
-            spare_plumes = num_plumes if needs else 0
+            spare_plumes = -(-num_plumes // self.scenario.episodes_per_plume) if needs else 0
         if spare_plumes < 0:
             raise ValueError(f"spare_plumes must be >= 0, got {spare_plumes}")
         self.spare_plumes = spare_plumes
@@ -120,6 +122,7 @@ class PlumeTracingEnv(EnvBase):
         self.rng = torch.Generator(device=self.device)
         self.rng.manual_seed(torch.seed() if seed is None else seed)
         self._plume: TensorDict | None = None
+        self._served = torch.ones(num_plumes, dtype=torch.long, device=self.device)  # episodes on each active plume
         self._make_spec()
 
     # ------------------------------------------------------------------ TorchRL skeleton
@@ -172,8 +175,15 @@ class PlumeTracingEnv(EnvBase):
         if self._plume is None:
             self._plume = self._new_plumes(p + self.spare_plumes)
             self._spare_age.fill_(self.model.spin_up_time)
+            self._served.fill_(1)
         elif plume_mask.any():
-            self._replace_plumes(plume_mask.nonzero().squeeze(-1))
+            if reset is not None:  # a partial reset: a plume serves episodes_per_plume episodes before it is redrawn
+                keep = plume_mask & (self._served < self.scenario.episodes_per_plume)
+                self._served += keep.long()
+                plume_mask = plume_mask & ~keep
+            if plume_mask.any():
+                self._replace_plumes(plume_mask.nonzero().squeeze(-1))
+                self._served.masked_fill_(plume_mask, 1)
         start = self._draw_starts()
         heading = (torch.rand(b, generator=self.rng, device=self.device) * 2 - 1) * math.pi
         # Every row gets a fresh vehicle state; TorchRL keeps the rows that are not reset from the caller's data

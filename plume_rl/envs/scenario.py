@@ -182,6 +182,8 @@ class Scenario:
         success_radius: Distance to the source that counts as found [m].
         lost_after: Time without detection after which the episode ends as ``lost`` [s].
         vehicles_per_plume: Vehicles ``K`` that share each plume realisation.
+        episodes_per_plume: Successive episodes a plume realisation serves before it is redrawn (partial resets;
+            a full reset, as in the evaluation protocol, always redraws). More than 1 saves spin-ups at ``K = 1``.
         flow: The flow.
         plume: The plume.
         source: Source distribution.
@@ -199,6 +201,7 @@ class Scenario:
     success_radius: float = 2.0
     lost_after: float = 60.0
     vehicles_per_plume: int = 1
+    episodes_per_plume: int = 1
     flow: FlowConfig = field(default_factory=FlowConfig)
     plume: PlumeConfig = field(default_factory=PlumeConfig)
     source: SourceConfig = field(default_factory=SourceConfig)
@@ -211,6 +214,7 @@ class Scenario:
         for name in ("dt", "max_steps", "vehicle_speed", "success_radius", "lost_after"):
             check(name, getattr(self, name), gt=0)
         check("vehicles_per_plume", self.vehicles_per_plume, ge=1)
+        check("episodes_per_plume", self.episodes_per_plume, ge=1, integer=True)
         for name in ("threshold", "concentration_noise", "flow_noise"):
             check(f"sensor.{name}", getattr(self.sensor, name), ge=0)
         Rect(*self.region)

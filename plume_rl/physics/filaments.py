@@ -397,11 +397,12 @@ class FilamentPlume:
         p = self.params
         pos, age, active = state["pos"], state["age"], state["active"]
         b, k, n = points.shape[0], points.shape[1], pos.shape[1]
-        if self._fused_on(pos):
+        culled = k >= 4 and n >= 2 * _BLOCK and b * k * n >= _CULL_MIN_PAIRS
+        if self._fused_on(pos) and not culled:
             return fused_kernels.filament_concentration_fused(
                 points, pos, age, active, p.initial_size**2, p.growth_rate, p.amount
             ).to(points.dtype)
-        if k >= 4 and n >= 2 * _BLOCK and b * k * n >= _CULL_MIN_PAIRS:
+        if culled:
             # Several points per plume (e.g. K vehicles): skip the blocks of filaments out of reach of each point.
             return culled_concentration(
                 points,
