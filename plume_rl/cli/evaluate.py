@@ -76,7 +76,7 @@ def add_scenarios(sub: argparse._SubParsersAction) -> None:
     sc.set_defaults(func=_scenarios)
 
 
-def _rerun_files(rerun: str | None, episodes: int, names: Sequence[str]) -> list[Path | None]:
+def _rerun_files(rerun: str | None, names: Sequence[str]) -> list[Path | None]:
     """The ``evaluate --rerun`` file of each policy (``FILE-<policy>.rrd`` for several), checked; ``None``: none."""
     if rerun is None:
         return [None] * len(names)
@@ -107,7 +107,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
     for warning in comparison.warnings:
         print(f"plume-rl: warning: {warning}", file=sys.stderr)
-    rerun_files = _rerun_files(args.rerun, args.rerun_episodes, comparison.names)
+    rerun_files = _rerun_files(args.rerun, comparison.names)
 
     @contextlib.contextmanager
     def recording(i: int, name: str):

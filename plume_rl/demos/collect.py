@@ -19,7 +19,7 @@ from torchrl.data import LazyMemmapStorage
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from plume_rl.config import check, to_jsonable
-from plume_rl.demos.store import DEMO_FORMAT, DEMO_VERSION, METADATA_FILE, STORAGE_DIR, TRAJ_KEY, check_positive
+from plume_rl.demos.store import DEMO_FORMAT, DEMO_VERSION, METADATA_FILE, STORAGE_DIR, TRAJ_KEY
 from plume_rl.envs.factory import make_env
 from plume_rl.envs.plume_tracing import OUTCOMES
 from plume_rl.envs.scenario import Scenario, load_scenario
@@ -115,9 +115,9 @@ def collect_demonstrations(
         RuntimeError: If no episode is kept (``only_successful`` and none found), or the episodes do not finish.
     """
     path = Path(path)
-    check_positive("episodes", episodes)
-    check_positive("num_envs", num_envs)
-    check_positive("window", window)
+    check("episodes", episodes, ge=1, integer=True)
+    check("num_envs", num_envs, ge=1, integer=True)
+    check("window", window, ge=1, integer=True)
     check("history", history, ge=0, integer=True)
     if not isinstance(policy_or_factory, nn.Module) and not callable(policy_or_factory):
         raise TypeError(f"policy_or_factory must be a TensorDict module or a factory f(env), got {policy_or_factory!r}")

@@ -46,11 +46,6 @@ STORAGE_DIR = "storage"
 TRAJ_KEY = "episode"
 
 
-def check_positive(name: str, value: Any) -> None:
-    """Raises ``ValueError`` naming ``name`` unless ``value`` is an int >= 1."""
-    check(name, value, ge=1, integer=True)
-
-
 def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """Reads and checks ``demos.json`` of a demonstration directory.
 
@@ -155,11 +150,11 @@ def load_demonstrations(
     if slice_len is not None and sampler is not None:
         raise ValueError(f"give slice_len ({slice_len}) or sampler ({sampler!r}), not both")
     if slice_len is not None:
-        check_positive("slice_len", slice_len)
+        check("slice_len", slice_len, ge=1, integer=True)
         if batch_size is not None and batch_size % slice_len:
             raise ValueError(f"batch_size={batch_size} must be a multiple of slice_len={slice_len}")
     if batch_size is not None:
-        check_positive("batch_size", batch_size)
+        check("batch_size", batch_size, ge=1, integer=True)
     path = Path(path)
     meta = read_metadata(path)
     storage = _open_storage(path, meta)
@@ -204,7 +199,7 @@ def extend_buffer(
     Raises:
         ValueError: If the storage is not 1-D, too small, or lacks/has keys incompatible with the demonstrations.
     """
-    check_positive("chunk_size", chunk_size)
+    check("chunk_size", chunk_size, ge=1, integer=True)
     data, meta = read_demonstrations(path)
     n = data.shape[0]
     storage = rb.storage

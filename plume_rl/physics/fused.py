@@ -55,11 +55,11 @@ def _jit(fn):  # noqa: ANN001, ANN202 - a Numba-compiled version of a loop, or t
     return numba.njit(parallel=True, fastmath=False, cache=True, nogil=True)(fn)
 
 
-def _range(n):  # noqa: ANN001, ANN202 - numba.prange inside compiled loops
-    return range(n)
+def _inline(fn):  # noqa: ANN001, ANN202 - a helper compiled into the loops that call it, or itself without Numba
+    return fn if numba is None else numba.njit(inline="always", cache=True)(fn)
 
 
-_prange = numba.prange if numba is not None else _range
+_prange = numba.prange if numba is not None else range
 
 
 # ------------------------------------------------------------------------------------------------ random numbers
@@ -69,8 +69,7 @@ def _mix(z):  # noqa: ANN001, ANN202 - SplitMix64's finaliser (uint64 -> uint64)
     return z ^ (z >> np.uint64(31))
 
 
-if numba is not None:
-    _mix = numba.njit(inline="always", cache=True)(_mix)
+_mix = _inline(_mix)
 
 
 def _ziggurat_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -123,16 +122,14 @@ def _normal(key, plume, slot, axis, kn, wn, fn):  # noqa: ANN001, ANN202 - one s
             return x
 
 
-if numba is not None:
-    _normal = numba.njit(inline="always", cache=True)(_normal)
+_normal = _inline(_normal)
 
 
 def _normal_pair(key, plume, slot, kn, wn, fn):  # noqa: ANN001, ANN202 - two independent standard normals
     return _normal(key, plume, slot, 0, kn, wn, fn), _normal(key, plume, slot, 1, kn, wn, fn)
 
 
-if numba is not None:
-    _normal_pair = numba.njit(inline="always", cache=True)(_normal_pair)
+_normal_pair = _inline(_normal_pair)
 
 
 def _normals(key, rows, cols, kn, wn, fn):  # noqa: ANN001, ANN202
@@ -173,8 +170,7 @@ def _bilinear(uv, b, x, y, ox, oy, sx, sy, hi_x, hi_y, cell_x, cell_y):  # noqa:
     return u, v
 
 
-if numba is not None:
-    _bilinear = numba.njit(inline="always", cache=True)(_bilinear)
+_bilinear = _inline(_bilinear)
 
 
 def _advance(  # noqa: ANN001, ANN202, PLR0913 - every scalar float32, so that the loop computes in float32
