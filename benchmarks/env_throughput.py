@@ -16,6 +16,7 @@ repeats and reports medians. Example::
     python benchmarks/env_throughput.py --configs 64x16,1024x1 --repeats 7
     python benchmarks/env_throughput.py --compile --fast-noise   # FilamentPlume(compile=True, fast_noise=True)
     python benchmarks/env_throughput.py --check                  # compiled vs eager kernels agree
+    python benchmarks/env_throughput.py --device cuda --configs 1024x1,256x64 --core 1024,16384   # on a GPU
 
 Every random draw comes from the env's / the benchmark's seeded ``torch.Generator``; timings on a shared 2-core
 machine vary by +-10-30% between runs, so compare medians of runs made back to back.
@@ -36,6 +37,15 @@ from typing import Any
 DEFAULT_CONFIGS = "1x1,64x1,4x16,1024x1,64x16"
 DEFAULT_CORE = "1,64,256,1024"
 
+#: Issue 13's targets: (kind, P x K or plumes, device type, figure, target), checked when that figure was measured.
+TARGETS = [
+    ("env_tf", (1024, 1), "cpu", "env+tf agent-steps/s, 1024 x 1 (K = 1, the paper's setup)", 100e3),
+    ("env_tf", (256, 64), "cpu", "env+tf agent-steps/s, 256 x 64 (16,384 vehicles)", 1e6),
+    ("live", 1024, "cpu", "live filament-steps/s, 1024 plumes", 200e6),
+    ("env_tf", (1024, 1), "cuda", "env+tf agent-steps/s, 1024 x 1 on a GPU", 10e6),
+    ("env_tf", (256, 64), "cuda", "env+tf agent-steps/s, 256 x 64 on a GPU (large K)", 50e6),
+]
+
 
 def _rss_mib() -> float:
     with open("/proc/self/statm") as f:
@@ -51,7 +61,7 @@ def _policy(td: Any) -> Any:
 
     flow = td.get("flow", None)
     if flow is None:  # a transform stack that hides the raw flow: hold a fixed heading
-        return torch.zeros(td.batch_size[0], 1)
+        return torch.zeros(td.batch_size[0], 1, device=td.device)
     return torch.atan2(-flow[..., 1:2], -flow[..., 0:1])
 
 
@@ -59,7 +69,13 @@ def _make(plumes: int, k: int, spec: dict[str, Any], transforms: bool) -> Any:
     import plume_rl
 
     env = plume_rl.make_env(
-        "paper", num_envs=plumes * k, seed=0, vehicles_per_plume=k, episodes_per_plume=spec.get("episodes_per_plume", 1)
+        "paper",
+        num_envs=plumes * k,
+        seed=0,
+        device=spec.get("device", "cpu"),
+        vehicles_per_plume=k,
+        episodes_per_plume=spec.get("episodes_per_plume", 1),
+        **({"max_steps": spec["max_steps"]} if spec.get("max_steps") else {}),
     )
     _configure(env.model, spec)
     if transforms:
@@ -100,24 +116,38 @@ def _warmup_steps(env: Any) -> int:
     return 3 + int(5 * base.model.spin_up_time / base.scenario.dt)
 
 
-def _time_env(env: Any, steps: int | None, repeats: int, budget_s: float) -> tuple[list[float], int, float]:
+def _sync(device: Any) -> None:
+    """Waits for the device's queued kernels (a no-op on the CPU), so that a timer sees the work done."""
+    import torch
+
+    if torch.device(device).type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _time_env(env: Any, steps: int | None, repeats: int, budget_s: float) -> tuple[list[float], int, float, float]:
     """Agent-steps/s of ``repeats`` timed runs of ``steps`` env steps (chosen from ``budget_s`` if ``None``).
 
     Also returns the warm-up time (the first reset and :func:`_warmup_steps` steps: where the compiled kernels get
-    compiled, and the spare-plume pool grows to the reset rate).
+    compiled, and the spare-plume pool grows to the reset rate) and the mean length (steps) of the episodes that
+    ended in the timed runs.
     """
     import torch
 
     b = env.batch_size[0]
     t0 = time.perf_counter()
     td = env.reset()
+    ended = []
 
     def run(n: int) -> float:
         nonlocal td
+        _sync(env.device)
         t0 = time.perf_counter()
         for _ in range(n):
             td["action"] = _policy(td)
-            _, td = env.step_and_maybe_reset(td)
+            out, td = env.step_and_maybe_reset(td)
+            done = out.get(("next", "done")).reshape(-1)
+            ended.append((done.sum(), out.get(("next", "vehicle", "steps")).reshape(-1)[done].sum()))
+        _sync(env.device)
         return time.perf_counter() - t0
 
     with torch.inference_mode():
@@ -126,27 +156,31 @@ def _time_env(env: Any, steps: int | None, repeats: int, budget_s: float) -> tup
         if steps is None:
             per = run(5) / 5
             steps = max(5, min(400, int(budget_s / max(per, 1e-6))))
+        ended.clear()
         rates = [b * steps / run(steps) for _ in range(repeats)]
-    return rates, steps, warm
+    episodes, lengths = (int(sum(int(e[i]) for e in ended)) for i in (0, 1))
+    return rates, steps, warm, lengths / max(episodes, 1)
 
 
 def _time_core(env: Any, plumes: int, steps: int | None, repeats: int, budget_s: float) -> dict[str, Any]:
     """Filament-steps/s of the plume model's ``step`` on ``plumes`` plumes (every ring slot counted)."""
     import torch
 
-    model, dt = env.model, env.scenario.dt
-    gen = torch.Generator().manual_seed(1)
-    src = torch.rand(plumes, 2, generator=gen) * 20 + torch.tensor([20.0, 40.0])
+    model, dt, dev = env.model, env.scenario.dt, env.device
+    gen = torch.Generator(device=dev).manual_seed(1)
+    src = torch.rand(plumes, 2, generator=gen, device=dev) * 20 + torch.tensor([20.0, 40.0], device=dev)
     t0 = time.perf_counter()
     with torch.inference_mode():
-        state = model.reset(plumes, dt=dt, generator=gen, device=torch.device("cpu"), source=src, spin_up=True)
+        state = model.reset(plumes, dt=dt, generator=gen, device=dev, source=src, spin_up=True)
         cap = model.capacity
 
         def run(n: int) -> float:
             nonlocal state
+            _sync(dev)
             t0 = time.perf_counter()
             for _ in range(n):
                 state = model.step(state, dt, generator=gen)
+            _sync(dev)
             return time.perf_counter() - t0
 
         run(3)
@@ -167,11 +201,18 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
     rss0 = _rss_mib()
     out: dict[str, Any] = {"spec": spec}
     p, k = spec["plumes"], spec["k"]
-    if spec["kind"] == "env":
+    if spec["kind"] == "env_tf":  # the transformed env alone (benchmarks/scaling.py), with its episode length
+        t0 = time.perf_counter()
+        envt = _make(p, k, spec, transforms=True)
+        out["build_s"] = time.perf_counter() - t0
+        timed = _time_env(envt, spec["steps"], spec["repeats"], spec["budget_s"])
+        out["env_tf"], out["env_steps"], out["warm_s"], out["episode_steps"] = timed
+    elif spec["kind"] == "env":
         t0 = time.perf_counter()
         env = _make(p, k, spec, transforms=False)
         out["build_s"] = time.perf_counter() - t0
-        out["env"], out["env_steps"], out["warm_s"] = _time_env(env, spec["steps"], spec["repeats"], spec["budget_s"])
+        timed = _time_env(env, spec["steps"], spec["repeats"], spec["budget_s"])
+        out["env"], out["env_steps"], out["warm_s"] = timed[:3]
         try:
             import plume_rl.transforms as tfm
 
@@ -181,7 +222,7 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
         if has_tf:
             try:
                 envt = _make(p, k, spec, transforms=True)
-                out["env_tf"], _, _ = _time_env(envt, spec["steps"], spec["repeats"], spec["budget_s"])
+                out["env_tf"], _, _, _ = _time_env(envt, spec["steps"], spec["repeats"], spec["budget_s"])
             except Exception as e:  # noqa: BLE001
                 out["env_tf_error"] = f"{type(e).__name__}: {e}"
     else:
@@ -269,6 +310,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--fast-noise", action="store_true", help="FilamentPlume fast_noise=True (active-only draws)")
     ap.add_argument("--fused", action="store_true", help="FilamentPlume fused=True (the Numba loops)")
     ap.add_argument("--episodes-per-plume", type=int, default=1, help="the scenario's episodes_per_plume")
+    ap.add_argument("--device", default="cpu", help="torch device of the env and the plume core (cpu, cuda, cuda:1)")
     ap.add_argument("--check", action="store_true", help="only check compiled vs eager results and exit")
     ap.add_argument("--json", default=None, help="also write the raw results to this file")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
@@ -287,15 +329,21 @@ def main(argv: list[str] | None = None) -> None:
         "fast_noise": args.fast_noise,
         "fused": args.fused,
         "episodes_per_plume": args.episodes_per_plume,
+        "device": args.device,
     }
     if args.check:
         check()
         return
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise SystemExit(f"--device {args.device}: torch sees no CUDA device on this machine")
     t_start = time.perf_counter()
     results = []
     print(
-        f"scenario paper, {args.threads} threads, compile={args.compile}, fast_noise={args.fast_noise}, "
-        f"fused={args.fused}, episodes_per_plume={args.episodes_per_plume}, "
+        f"scenario paper, device {args.device}, {args.threads} threads, compile={args.compile}, "
+        f"fast_noise={args.fast_noise}, fused={args.fused}, episodes_per_plume={args.episodes_per_plume}, "
         f"medians of {args.repeats} repeats"
     )
     print()
@@ -348,9 +396,34 @@ def main(argv: list[str] | None = None) -> None:
         "matches the reset rate), incl. any compilation; "
         f"total wall time {time.perf_counter() - t_start:.0f} s)"
     )
+    _print_targets(results, args.device)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=1)
+
+
+def _print_targets(results: list[dict[str, Any]], device: str) -> None:
+    """Prints every measured figure that issue 13 sets a target for, against its target."""
+    dev = device.split(":")[0]
+    lines = []
+    for kind, where, target_dev, name, target in TARGETS:
+        if target_dev != dev:
+            continue
+        for r in results:
+            s = r["spec"]
+            if "error" in r:
+                continue
+            if kind == "env_tf" and s["kind"] == "env" and (s["plumes"], s["k"]) == where and r.get("env_tf"):
+                value = statistics.median(r["env_tf"])
+            elif kind == "live" and s["kind"] == "core" and s["plumes"] == where:
+                value = statistics.median(r["core"]["rates"]) * r["core"]["active"]
+            else:
+                continue
+            verdict = "met" if value >= target else f"missed ({value / target:.1%} of it)"
+            lines.append(f"  {name}: {_fmt_rate([value])} against >= {_fmt_rate([target])}: {verdict}")
+    if lines:
+        print("\nissue 13 targets:")
+        print("\n".join(lines))
 
 
 def torch_threads_default() -> int:

@@ -200,8 +200,8 @@ def _roll_out(
     """
     b = env.batch_size[0]
     limit = (episodes // b + 2) * max_steps + 1
-    rows = torch.arange(b)
-    pos = torch.zeros(b, dtype=torch.long)  # step index within each row's current episode
+    rows = torch.arange(b, device=env.device)
+    pos = torch.zeros(b, dtype=torch.long, device=env.device)  # step index within each row's current episode
     buf: TensorDictBase | None = None
     keys: list = []
     kept: list[tuple[TensorDictBase, str]] = []
@@ -224,7 +224,7 @@ def _roll_out(
             outcomes.append(name)
             if not only_successful or name == "found":
                 ep = buf[i, : int(pos[i]) + 1].clone()
-                ep.set(TRAJ_KEY, torch.full((ep.shape[0],), -(len(kept) + 1), dtype=torch.long))
+                ep.set(TRAJ_KEY, torch.full((ep.shape[0],), -(len(kept) + 1), dtype=torch.long, device=ep.device))
                 kept.append((ep, name))
             if len(outcomes) >= episodes:
                 return kept, outcomes
@@ -246,7 +246,7 @@ def _write_storage(kept: list[tuple[TensorDictBase, str]], directory: Path, chun
         size += ep.shape[0]
         if size >= chunk or i == len(kept) - 1:
             data = torch.cat(group) if len(group) > 1 else group[0]
-            storage.set(torch.arange(start, start + size), data)
+            storage.set(torch.arange(start, start + size, device="cpu"), data)
             start, group, size = start + size, [], 0
     storage.dumps(directory)  # zero-copy: the files already live there; adds storage_metadata.json
     return steps

@@ -115,7 +115,7 @@ class PlumeTracingEnv(EnvBase):
             raise ValueError(f"spare_plumes must be >= 0, got {spare_plumes}")
         self.spare_plumes = spare_plumes
         self.max_spare_plumes = max(spare_plumes, 4 * num_plumes if self.model.spin_up_time > 0 else 0)
-        self._spare_age = torch.zeros(spare_plumes)
+        self._spare_age = torch.zeros(spare_plumes, device=self.device)
         self._steps_taken = 0  # env steps, and plumes replaced, since construction: the reset rate sizes the pool
         self._plumes_replaced = 0
         self.region = self.scenario.rect
@@ -283,7 +283,7 @@ class PlumeTracingEnv(EnvBase):
                 self._plume = torch.cat(
                     [self._plume, self._new_plumes(grow, spin_up=False, alongside=self._plume)], dim=0
                 )
-                self._spare_age = torch.cat([self._spare_age, torch.zeros(grow)])
+                self._spare_age = torch.cat([self._spare_age, torch.zeros(grow, device=self.device)])
                 self.spare_plumes += grow
 
     def _new_plumes(self, n: int, spin_up: bool = True, alongside: TensorDict | None = None) -> TensorDict:

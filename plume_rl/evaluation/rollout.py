@@ -138,8 +138,8 @@ def run_episodes(env: EnvBase, policy: Policy, episodes: int, *, max_steps: int 
     b = env.batch_size[0]
     dt = env.scenario.dt
     limit = max_steps or (episodes // b + 2) * env.scenario.max_steps + 1
-    ret = torch.zeros(b)
-    steps = torch.zeros(b, dtype=torch.long)
+    ret = torch.zeros(b, device="cpu")  # per-row tallies on the host, whatever the env's device
+    steps = torch.zeros(b, dtype=torch.long, device="cpu")
     out: list[EpisodeRecord] = []
     for td in rollout_steps(env, policy, env.reset(), limit=limit):
         ret += td.get(("next", "reward")).reshape(b).cpu()

@@ -46,6 +46,7 @@ class RandomHeadingPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Writes a random heading in ``[-π, π)``."""
         flow = tensordict.get("flow")
-        u = torch.rand(flow.shape[:-1] + (1,), generator=self.generator).to(flow.device)
+        # drawn on the CPU, then moved: the same headings on any device
+        u = torch.rand(flow.shape[:-1] + (1,), generator=self.generator, device="cpu").to(flow.device)
         tensordict.set("action", (2 * u - 1) * math.pi)
         return tensordict

@@ -188,7 +188,7 @@ class InfotaxisPolicy(PlumePolicy):
         self.false_rate = float(false_rate)
         self.wind_tau = wind_tau
         self.generator = torch.Generator().manual_seed(seed)
-        angles = torch.arange(n_headings, dtype=torch.float32) * (2 * math.pi / n_headings)
+        angles = torch.arange(n_headings, dtype=torch.float32, device="cpu") * (2 * math.pi / n_headings)
         self.headings = wrap_angle(angles)
         self.moves = self.step_length * torch.stack([self.headings.cos(), self.headings.sin()], dim=-1)
         r = sc.rect
@@ -197,19 +197,20 @@ class InfotaxisPolicy(PlumePolicy):
             c = self.centers
             inside = (c[:, 0] >= sx[0]) & (c[:, 0] <= sx[1]) & (c[:, 1] >= sy[0]) & (c[:, 1] <= sy[1])
             if not inside.any():  # a box thinner than a block: its nearest block
-                mid = torch.tensor([0.5 * (sx[0] + sx[1]), 0.5 * (sy[0] + sy[1])])
+                mid = torch.tensor([0.5 * (sx[0] + sx[1]), 0.5 * (sy[0] + sy[1])], device="cpu")
                 inside = torch.zeros_like(inside)
                 inside[self.grid.index(mid)] = True
             weights = inside.float()
         else:
-            weights = torch.ones(self.grid.m)
+            weights = torch.ones(self.grid.m, device="cpu")
         self.prior = weights / weights.sum()
         self.region = r
         self.posterior: torch.Tensor | None = None
-        self.mean_flow = torch.empty(0, 2)
-        self.last_delta = torch.empty(0, n_headings)
-        self._count = torch.empty(0)
-        self._prev = torch.empty(0, 2)
+        # the constants above and this state start on the CPU; the first reset moves them to the env's device
+        self.mean_flow = torch.empty(0, 2, device="cpu")
+        self.last_delta = torch.empty(0, n_headings, device="cpu")
+        self._count = torch.empty(0, device="cpu")
+        self._prev = torch.empty(0, 2, device="cpu")
 
     # ------------------------------------------------------------------ model
     def _frame(self, pos: torch.Tensor, wind: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -409,6 +410,6 @@ class InfotaxisPolicy(PlumePolicy):
         self.update(tensordict)
         delta = self.expected_entropy_change(tensordict)
         self.last_delta = delta
-        jitter = 1e-6 * torch.rand(delta.shape, generator=self.generator).to(delta.device)
+        jitter = 1e-6 * torch.rand(delta.shape, generator=self.generator, device="cpu").to(delta.device)
         best = (delta + jitter).argmin(-1)
         return self.headings[best].unsqueeze(-1)

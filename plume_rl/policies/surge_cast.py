@@ -101,14 +101,15 @@ class SurgeCastPolicy(PlumePolicy):
         self.cast_return = float(cast_return)
         self.cast_angle_back = float(cast_angle_back)
         self.flow_tau = float(flow_tau)
+        # per-row state, allocated on the env's device by the first reset
         self.mode: torch.Tensor | None = None  # (B,) long: FIND, SURGE, CAST
-        self.last_time = torch.empty(0)  # (B,) s, time of the last detection
-        self.last_point = torch.empty(0, 2)  # (B, 2) m, last detection point
-        self.side = torch.empty(0)  # (B,) ±1, side of the last re-acquisition
-        self.sign = torch.empty(0)  # (B,) ±1, side of the current zigzag / cast leg
-        self.leg_end = torch.empty(0)  # (B,) s, end of the current leg
-        self.legs = torch.empty(0)  # (B,) long, legs completed in the current zigzag / cast sequence
-        self.mean_flow = torch.empty(0, 2)  # (B, 2) m/s, running-mean flow
+        self.last_time = torch.empty(0, device="cpu")  # (B,) s, time of the last detection
+        self.last_point = torch.empty(0, 2, device="cpu")  # (B, 2) m, last detection point
+        self.side = torch.empty(0, device="cpu")  # (B,) ±1, side of the last re-acquisition
+        self.sign = torch.empty(0, device="cpu")  # (B,) ±1, side of the current zigzag / cast leg
+        self.leg_end = torch.empty(0, device="cpu")  # (B,) s, end of the current leg
+        self.legs = torch.empty(0, device="cpu")  # (B,) long, legs completed in the current zigzag / cast sequence
+        self.mean_flow = torch.empty(0, 2, device="cpu")  # (B, 2) m/s, running-mean flow
 
     # ------------------------------------------------------------------ state
     def _allocate(self, td: TensorDictBase) -> None:

@@ -173,11 +173,12 @@ def expert_data(
     window: int,
     overrides: Mapping[str, Any] | None = None,
 ) -> TensorDictBase:
-    """The expert's demonstrations as an in-memory TensorDict ``[N]`` of ``keys``, episodes contiguous.
+    """The expert's demonstrations as an in-memory TensorDict ``[N]`` of ``keys``, on ``env``'s device.
 
     Reads ``demos`` if given, else collects ``episodes`` episodes of ``expert`` into ``collect_to`` (reused if
     already there, e.g. on resume). Entries the expert does not have: the expert's labels
     (:data:`~plume_rl.training.dagger.EXPERT_ACTION_KEY`) are its own actions, the learner's recurrent states zeros.
+    Episodes are contiguous.
 
     Raises:
         ValueError: If the demonstrations were recorded with another observation stack (``history``, ``window``).
@@ -205,8 +206,8 @@ def expert_data(
             f"pretrain.demos {demos}: recorded with history={tf['history']}, window={tf['window']}; the "
             f"recipe uses history={history}, window={window}"
         )
-    data = data.to_tensordict()
-    out = TensorDict({}, batch_size=data.batch_size)
+    data = data.to_tensordict().to(env.device)
+    out = TensorDict({}, batch_size=data.batch_size, device=env.device)
     for k in keys:
         if k in data.keys(True, True):
             out.set(k, data.get(k))
@@ -214,7 +215,7 @@ def expert_data(
             out.set(k, data.get("action").clone())
         else:  # the learner's recurrent states: the expert has none
             spec = env.observation_spec[k[1:] if isinstance(k, tuple) and k[0] == "next" else k]
-            out.set(k, torch.zeros(data.batch_size + spec.shape[1:], dtype=spec.dtype))
+            out.set(k, torch.zeros(data.batch_size + spec.shape[1:], dtype=spec.dtype, device=data.device))
     return out
 
 

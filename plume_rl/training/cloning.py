@@ -38,7 +38,7 @@ class BehaviourCloning:
 
     def step(self, labelled: TensorDictBase | None = None) -> float:
         """One step on a batch of demonstrations (plus ``labelled`` data, cloned against the expert's labels)."""
-        demo = self.demos[torch.randint(self.demos.shape[0], (self.batch_size,))]
+        demo = self.demos[torch.randint(self.demos.shape[0], (self.batch_size,), device=self.demos.device)]
         loss = masked_bc_loss(self.actor, demo, recurrent=self.recurrent)
         if labelled is not None:
             loss = loss + masked_bc_loss(self.actor, labelled, recurrent=self.recurrent, target_key=EXPERT_ACTION_KEY)

@@ -142,7 +142,10 @@ def recompute_states(data: TensorDictBase, *modules: torch.nn.Module, traj_key: 
             if isinstance(sub, LSTMModule):
                 state_keys += list(sub.in_keys[1:3])
     starts, lengths = episode_bounds(data.get(traj_key))
-    carried = {k: torch.zeros((starts.numel(), *data.get(k).shape[1:]), dtype=data.get(k).dtype) for k in state_keys}
+    carried = {
+        k: torch.zeros((starts.numel(), *data.get(k).shape[1:]), dtype=data.get(k).dtype, device=data.get(k).device)
+        for k in state_keys
+    }
     for t in range(int(lengths.max()) if lengths.numel() else 0):
         rows = torch.nonzero(lengths > t).flatten()
         idx = starts[rows] + t
@@ -167,7 +170,7 @@ def pad_episodes(data: TensorDictBase, traj_key: str = TRAJ_KEY) -> TensorDictBa
     draw whole episodes (e.g. for behaviour cloning from each episode's start).
     """
     starts, lengths = episode_bounds(data.get(traj_key))
-    steps = torch.arange(int(lengths.max()))
+    steps = torch.arange(int(lengths.max()), device=lengths.device)
     offset = torch.minimum(steps.unsqueeze(0), (lengths - 1).unsqueeze(1))
     out = data[starts.unsqueeze(1) + offset]
     out.set(MASK_KEY, steps.unsqueeze(0) < lengths.unsqueeze(1))

@@ -193,18 +193,19 @@ class ObservationActionHistory(Transform):
         return observation_spec
 
 
-def feature_scales(flow_speed: float, lost_after: float) -> torch.Tensor:
+def feature_scales(flow_speed: float, lost_after: float, device: torch.device | str = "cpu") -> torch.Tensor:
     """Physical scales that bring each entry of the standard observation vector to order one.
 
     Args:
         flow_speed: Typical flow speed (m/s).
         lost_after: The scenario's lost timeout (s).
+        device: Device of the result.
 
     Returns:
         Scales, shape ``(9,)``, in the order of :data:`OBSERVATION_FEATURES`.
     """
     speed = max(flow_speed, 1e-3)
-    return torch.tensor([speed, speed, 1.0, 1.0, lost_after, 1.0, 1.0, 1.0, 1.0])
+    return torch.tensor([speed, speed, 1.0, 1.0, lost_after, 1.0, 1.0, 1.0, 1.0], device=device)
 
 
 def standard_transforms(
@@ -236,7 +237,7 @@ def standard_transforms(
         CatTensors(in_keys=[k for k, _ in OBSERVATION_FEATURES], out_key="observation", del_keys=False, sort=False),
     ]
     if normalize:
-        scale = feature_scales(sc.flow.speed, sc.lost_after).to(env.device)
+        scale = feature_scales(sc.flow.speed, sc.lost_after, device=env.device)
         transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=1.0 / scale, in_keys=["observation"]))
     if history:
         transforms.append(ObservationActionHistory(history))
