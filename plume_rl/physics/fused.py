@@ -17,13 +17,16 @@ Deterministic parts (advection, switching off, the releases' placement, the conc
 kernels to float round-off (tested with the walk switched off). Concentration terms below ``exp(EXP_FLOOR)`` of their
 amplitude are skipped instead of clamped (a difference below ``2e-35`` per filament).
 
-Numba is optional: :data:`AVAILABLE` says whether it imported. The first call compiles the loops (a few seconds),
-cached on disk afterwards.
+Numba is optional: :data:`AVAILABLE` says whether it imported. The first call compiles the loops (about half a minute on
+2 cores, said once on stderr), cached on disk afterwards (Numba's cache, next to this file or in
+``NUMBA_CACHE_DIR``): later processes load them from there instead.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import sys
 
 import numpy as np
 import torch
@@ -53,6 +56,32 @@ def _jit(fn):  # noqa: ANN001, ANN202 - a Numba-compiled version of a loop, or t
     if numba is None:
         return fn
     return numba.njit(parallel=True, fastmath=False, cache=True, nogil=True)(fn)
+
+
+_announced = False
+
+
+def _compiled_on_disk(kernel) -> bool:  # noqa: ANN001 - a Numba dispatcher
+    """Whether Numba's on-disk cache holds ``kernel`` (an index file; any doubt counts as yes, to stay quiet)."""
+    try:
+        cache = kernel._cache
+        return os.path.exists(os.path.join(cache._cache_path, cache._impl.filename_base + ".nbi"))
+    except AttributeError:  # another Numba's internals
+        return True
+
+
+def _announce(kernel) -> None:  # noqa: ANN001 - a Numba dispatcher
+    """Says on stderr, once per process, that the fused loops are being compiled (not when they load from disk)."""
+    global _announced
+    if _announced or numba is None or kernel.signatures:
+        return
+    if not _compiled_on_disk(kernel):
+        _announced = True
+        print(
+            "plume-rl: compiling the fused plume loops with Numba (once; cached for later runs)",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _inline(fn):  # noqa: ANN001, ANN202 - a helper compiled into the loops that call it, or itself without Numba
@@ -266,6 +295,7 @@ def advance_on_grid_fused(
         The new ``pos``, ``age`` and ``active`` (the inputs are not modified).
     """
     f32 = np.float32
+    _announce(_advance)
     out = _advance(
         pos.detach().contiguous().numpy(),
         age.detach().contiguous().numpy(),
@@ -337,6 +367,7 @@ def filament_concentration_fused(
     Returns:
         Concentration, shape ``(B, P)``.
     """
+    _announce(_concentration)
     out = _concentration(
         points.detach().contiguous().numpy(),
         pos.detach().contiguous().numpy(),
@@ -384,6 +415,7 @@ def upwind_substep_fused(
 
     A ``stencil`` for :meth:`~plume_rl.physics.flow.FarrellFlow.step_with`; returns a new tensor.
     """
+    _announce(_upwind)
     out = _upwind(
         uv.detach().contiguous().numpy(),
         boundary.detach().contiguous().numpy(),
