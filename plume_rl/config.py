@@ -167,11 +167,13 @@ def _coerce(value: Any, tp: Any, path: str, source: str | None) -> Any:  # noqa:
     if tp is float:
         if isinstance(value, str):
             try:
-                return float(value)
+                value = float(value)
             except ValueError:
                 pass
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{_where(path, source)}: expected a number, got {value!r}")
+        if not math.isfinite(value):  # YAML's .inf / .nan: every float setting is a finite physical quantity
+            raise ConfigError(f"{_where(path, source)}: expected a finite number, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):

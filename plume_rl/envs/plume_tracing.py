@@ -10,7 +10,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from plume_rl.envs.scenario import Scenario, build_plume_model, load_scenario
+from plume_rl.envs.scenario import Scenario, build_plume_model, check_plume_memory, load_scenario
 from plume_rl.physics import PlumeModel, draw_sources, wrap_angle
 
 __all__ = ["OUTCOMES", "PlumeTracingEnv"]
@@ -82,7 +82,8 @@ class PlumeTracingEnv(EnvBase):
         num_plumes: Number of independent plume realisations ``P``.
         vehicles_per_plume: ``K``; defaults to the scenario's.
         device: Torch device.
-        seed: Seed of the env's generator; ``None`` draws one from torch's default generator.
+        seed: Seed of the env's generator; ``None`` seeds it from the OS (nondeterministic), leaving torch's global
+            generator untouched.
         spare_plumes: Plumes simulated ahead for partial resets; default ``ceil(P / episodes_per_plume)`` when
             ``K == 1`` and the plume needs a spin-up, else 0. The pool grows (up to ``4 P``) when resets outpace it.
     """
@@ -113,6 +114,7 @@ class PlumeTracingEnv(EnvBase):
             spare_plumes = -(-num_plumes // self.scenario.episodes_per_plume) if needs else 0
         if spare_plumes < 0:
             raise ValueError(f"spare_plumes must be >= 0, got {spare_plumes}")
+        check_plume_memory(self.scenario, num_plumes + spare_plumes)  # before any plume state is allocated
         self.spare_plumes = spare_plumes
         self.max_spare_plumes = max(spare_plumes, 4 * num_plumes if self.model.spin_up_time > 0 else 0)
         self._spare_age = torch.zeros(spare_plumes, device=self.device)
@@ -120,7 +122,7 @@ class PlumeTracingEnv(EnvBase):
         self._plumes_replaced = 0
         self.region = self.scenario.rect
         self.rng = torch.Generator(device=self.device)
-        self.rng.manual_seed(torch.seed() if seed is None else seed)
+        self._seed_rng(seed)
         self._plume: TensorDict | None = None
         self._served = torch.ones(num_plumes, dtype=torch.long, device=self.device)  # episodes on each active plume
         self._make_spec()
@@ -129,8 +131,10 @@ class PlumeTracingEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         s = self.scenario
         k, dt = self.vehicles_per_plume, s.dt
+        action = tensordict.get("action").reshape(-1)
+        _check_finite(action)  # before any state changes: a NaN heading would make a NaN position for good
         # an angle: wrap into [-pi, pi) rather than clip, so that a policy that overshoots still turns the right way
-        heading = wrap_angle(tensordict.get("action").reshape(-1))
+        heading = wrap_angle(action)
         old = tensordict.get("position")
         new = old + (s.vehicle_speed * dt) * torch.stack([heading.cos(), heading.sin()], dim=-1)
         self._plume = self.model.step(self._plume, dt, generator=self.rng)
@@ -242,8 +246,15 @@ class PlumeTracingEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         # A new seed starts everything afresh (spares included), so that set_seed(s); reset() repeats an episode.
-        self.rng.manual_seed(torch.seed() if seed is None else seed)
+        self._seed_rng(seed)
         self._plume = None
+
+    def _seed_rng(self, seed: int | None) -> None:
+        """Seeds the env's own generator; ``None`` draws a fresh seed from the OS, leaving torch's global one alone."""
+        if seed is None:
+            self.rng.seed()  # std::random_device: nondeterministic, and no global generator consumed or reseeded
+        else:
+            self.rng.manual_seed(seed)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -399,6 +410,19 @@ class PlumeTracingEnv(EnvBase):
         if self._plume is None:
             raise RuntimeError("reset the env before querying the plume")
         return self.model.velocity(self._active, points.to(self.device))
+
+
+def _check_finite(action: torch.Tensor) -> None:
+    """Raises a ``ValueError`` naming the rows whose action (heading, rad) is NaN or infinite."""
+    bad = ~torch.isfinite(action)
+    if bool(bad.any()):
+        rows = bad.nonzero().flatten().tolist()
+        shown = ", ".join(map(str, rows[:10])) + (f" ... ({len(rows)} rows)" if len(rows) > 10 else "")
+        values = ", ".join(str(float(action[r])) for r in rows[:3])
+        raise ValueError(
+            f"action: non-finite heading in row(s) {shown} of {action.numel()} (e.g. {values}); the step was not "
+            "taken and the env's state is unchanged"
+        )
 
 
 def _segment_distance(a: torch.Tensor, b: torch.Tensor, p: torch.Tensor) -> torch.Tensor:

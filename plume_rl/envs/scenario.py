@@ -6,6 +6,7 @@ and type and names the offending key and file. See ``docs/scenarios.md`` for the
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -35,6 +36,7 @@ __all__ = [
     "SourceConfig",
     "available_scenarios",
     "build_plume_model",
+    "check_plume_memory",
     "load_scenario",
     "scenario_dir",
 ]
@@ -262,6 +264,48 @@ def _resolve(scenario: Scenario, path: str | None) -> Path:
     """A data path from a scenario, relative paths taken from the scenario file's folder."""
     out = Path(path or "")
     return out if out.is_absolute() else Path(scenario.base_dir) / out
+
+
+#: Bytes of plume state per filament slot: position (2 x float32), age (float32), the active flag (bool).
+SLOT_BYTES = 13
+
+
+def _machine_bytes() -> int | None:
+    """Physical memory of this machine (bytes), ``None`` where the OS does not say."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def check_plume_memory(scenario: Scenario, plumes: int, *, limit_bytes: int | None = None) -> None:
+    """Refuses, before anything is allocated, a filament plume whose state alone would not fit in memory.
+
+    The state is ``capacity = ceil(plume.release_rate * plume.max_age)`` ring slots per plume, :data:`SLOT_BYTES` each,
+    for ``plumes`` plumes (active and spare). A lower bound of what a run needs (the step's temporaries come on top),
+    so it never refuses a configuration that fits.
+
+    Args:
+        scenario: The scenario.
+        plumes: Plumes simulated at once.
+        limit_bytes: The memory to compare with (default: this machine's physical memory).
+
+    Raises:
+        ConfigError: If the state exceeds ``limit_bytes``; the message names the keys and the size.
+    """
+    p = scenario.plume
+    limit = _machine_bytes() if limit_bytes is None else limit_bytes
+    if p.model != "filaments" or limit is None:
+        return
+    capacity = math.ceil(p.release_rate * p.max_age)
+    need = capacity * plumes * SLOT_BYTES
+    if need > limit:
+        raise ConfigError(
+            f"scenario {scenario.name!r}: plume.release_rate {p.release_rate:g} /s x plume.max_age {p.max_age:g} s = "
+            f"{capacity:,} filament slots per plume, x {plumes:,} plumes x {SLOT_BYTES} bytes = {need / 2**30:,.1f} "
+            f"GiB of plume state, more than this machine's {limit / 2**30:,.1f} GiB: lower plume.release_rate or "
+            "plume.max_age, or simulate fewer plumes (num_envs, vehicles_per_plume)"
+        )
 
 
 def build_plume_model(scenario: Scenario, device: str = "cpu") -> PlumeModel:
