@@ -1,6 +1,7 @@
 """Bad input at the edges: non-finite actions, non-finite or oversized configurations, and seeding hygiene."""
 
 import math
+import re
 
 import pytest
 import torch
@@ -53,11 +54,11 @@ def test_a_non_finite_action_is_refused_and_leaves_the_env_usable(bad, k, transf
         ({"dt": math.nan}, "dt"),
         ({"plume": {"release_rate": -math.inf}}, "plume.release_rate"),
         ({"flow": {"speed": math.inf}}, "flow.speed"),
-        ({"region": {"x": [0.0, math.inf]}}, "region.x[1]"),
+        ({"region": [0.0, 100.0, 0.0, math.inf]}, "region[3]"),
     ],
 )
 def test_non_finite_scenario_values_name_their_key(overrides, key):
-    with pytest.raises(ConfigError, match=rf"'{key}'.*expected a finite number"):
+    with pytest.raises(ConfigError, match=rf"'{re.escape(key)}'.*expected a finite number"):
         load_scenario("paper", **overrides)
 
 
