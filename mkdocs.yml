@@ -59,6 +59,7 @@ nav:
       - 7. Visualise with rerun: tutorials/visualise-with-rerun.md
       - 8. Bring your own plume data: tutorials/bring-your-own-plume.md
       - 9. Sweep seeds and values on Ray: tutorials/sweep-on-ray.md
+      - 10. Gymnasium, Stable-Baselines3 and CleanRL: tutorials/gymnasium-and-sb3.md
   - Guides:
       - Training: training.md
       - "Scale-out: sweeps on Ray": scale-out.md

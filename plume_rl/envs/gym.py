@@ -10,7 +10,12 @@
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
 
 The TorchRL env is the fast, batched path; this wrapper runs one vehicle on one plume for libraries that expect the
-Gymnasium API (Stable-Baselines3, Gymnasium vector envs, ...).
+Gymnasium API. For many vehicles, ``gymnasium.make_vec(ENV_ID, num_envs=N, vectorization_mode="vector_entry_point")``
+gives :class:`~plume_rl.envs.gym_vector.PlumeTracingVectorEnv`, a Gymnasium vector env over the batched simulator.
+
+``observation="features"`` gives the paper's observation vector instead of the raw readings: the 9 entries of
+:data:`~plume_rl.transforms.OBSERVATION_FEATURES` (flow, course, time since detection, last action, log
+concentration, detection), scaled as by :func:`~plume_rl.transforms.standard_transforms`, which computes them.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium
 import numpy as np
@@ -27,10 +32,14 @@ from gymnasium import spaces
 from tensordict import TensorDict
 
 from plume_rl.envs.factory import make_env
-from plume_rl.envs.plume_tracing import OUTCOMES, PlumeTracingEnv
+from plume_rl.envs.plume_tracing import OUTCOMES
 from plume_rl.envs.scenario import Scenario, load_scenario
+from plume_rl.transforms import OBSERVATION_FEATURES
 
-__all__ = ["ENV_ID", "PlumeTracingGymEnv", "register_gym_envs"]
+__all__ = ["ENV_ID", "OBSERVATIONS", "PlumeTracingGymEnv", "register_gym_envs"]
+
+#: The observation kinds: the raw readings (a dict) or the paper's feature vector.
+OBSERVATIONS: tuple[str, ...] = ("raw", "features")
 
 #: The Gymnasium id of :class:`PlumeTracingGymEnv`.
 ENV_ID = "plume_rl/PlumeTracing-v0"
@@ -69,17 +78,26 @@ class PlumeTracingGymEnv(gymnasium.Env):
     ``reset()`` continues the current random stream and takes the spare plume simulated during the previous episode,
     so it is fast. The constructor's ``seed`` only matters while no ``reset`` has been given a seed.
 
+    With ``observation="features"`` the observation is instead one ``Box(-inf, inf, (9,), float32)`` vector, the
+    paper's features (see the module docstring).
+
     Args:
         scenario: A built-in scenario name, a YAML path or a :class:`Scenario`.
         seed: Seed of the TorchRL env's generator until the first seeded ``reset``; ``None`` draws one.
         render_mode: Only ``None`` (rendering lives elsewhere in the package).
         device: Torch device of the underlying env.
+        observation: ``"raw"`` (the dict above) or ``"features"`` (the paper's feature vector).
         **overrides: Scenario values to replace, e.g. ``max_steps=200`` or ``flow={"speed": 0.5}``.
+
+    Raises:
+        TypeError: On a keyword that is neither an argument nor a scenario key (as Python does for an unknown
+            keyword; ``torchrl.envs.GymEnv`` relies on it to drop its ``frameskip``).
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
-    #: The wrapped single-vehicle TorchRL env (replaced on every seeded ``reset``).
-    torchrl_env: PlumeTracingEnv
+    #: The wrapped single-vehicle TorchRL env, transformed for ``observation="features"`` (replaced on every seeded
+    #: ``reset``).
+    torchrl_env: Any
 
     def __init__(
         self,
@@ -88,20 +106,20 @@ class PlumeTracingGymEnv(gymnasium.Env):
         seed: int | None = None,
         render_mode: str | None = None,
         device: str = "cpu",
+        observation: Literal["raw", "features"] = "raw",
         **overrides: Any,
     ) -> None:
         if render_mode is not None:
             raise ValueError(f"PlumeTracingGymEnv supports render_mode=None only, got {render_mode!r}")
         self.render_mode = None
-        self.scenario = load_scenario(scenario, **overrides)
-        if self.scenario.vehicles_per_plume != 1:
-            self.scenario = load_scenario(self.scenario, vehicles_per_plume=1)
+        self.scenario = load_gym_scenario(type(self).__name__, scenario, overrides)
+        self.observation = check_observation(observation)
         self._device = device
         self._spec: Any = None
         self._state: TensorDict | None = None  # the TorchRL env's last output: the vehicle state the next step reads
         self.torchrl_env = self._build(seed)
         self.max_episode_steps: int = self.scenario.max_steps
-        self.observation_space = _observation_space(self.scenario)
+        self.observation_space = observation_space(self.scenario, self.observation)
         self.action_space = spaces.Box(-np.pi, np.pi, shape=(1,), dtype=np.float32)
 
     # ------------------------------------------------------------------ gymnasium API
@@ -158,14 +176,12 @@ class PlumeTracingGymEnv(gymnasium.Env):
         self._spec = value
 
     # ------------------------------------------------------------------ helpers
-    def _build(self, seed: int | None) -> PlumeTracingEnv:
-        env = make_env(self.scenario, 1, seed=seed, device=self._device)
-        assert isinstance(env, PlumeTracingEnv)
-        return env
+    def _build(self, seed: int | None) -> Any:
+        return make_env(self.scenario, 1, seed=seed, device=self._device, transforms=self.observation == "features")
 
-    @staticmethod
-    def _obs(td: TensorDict) -> dict[str, np.ndarray]:
-        return {k: _to_numpy(td[k][0]) for k in OBS_KEYS}
+    def _obs(self, td: TensorDict) -> Any:
+        obs = observations(td, self.observation)
+        return {k: v[0] for k, v in obs.items()} if isinstance(obs, dict) else obs[0]
 
     @staticmethod
     def _info(td: TensorDict) -> dict[str, Any]:
@@ -175,12 +191,47 @@ class PlumeTracingGymEnv(gymnasium.Env):
         }
 
 
+def load_gym_scenario(owner: str, scenario: str | os.PathLike | Scenario, overrides: dict[str, Any]) -> Scenario:
+    """The scenario of a Gymnasium env, one vehicle per plume; an unknown keyword is a ``TypeError`` naming it."""
+    known = {f.name for f in dataclasses.fields(Scenario)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise TypeError(
+            f"{owner}.__init__() got an unexpected keyword argument {unknown[0]!r} (neither an argument nor a "
+            f"scenario key; scenario keys: {sorted(known)})"
+        )
+    sc = load_scenario(scenario, **overrides)
+    return sc if sc.vehicles_per_plume == 1 else load_scenario(sc, vehicles_per_plume=1)
+
+
+def check_observation(observation: str) -> str:
+    """``observation`` if it is one of :data:`OBSERVATIONS`, else a ``ValueError`` listing them."""
+    if observation not in OBSERVATIONS:
+        raise ValueError(f"observation must be one of {list(OBSERVATIONS)}, got {observation!r}")
+    return observation
+
+
+def observations(td: TensorDict, observation: str) -> dict[str, np.ndarray] | np.ndarray:
+    """The batch's observations as float32 NumPy arrays ``(B, ...)``: a dict of the raw readings, or the features."""
+    if observation == "features":
+        return _to_numpy(td["observation"])
+    return {k: _to_numpy(td[k]) for k in OBS_KEYS}
+
+
 def _to_numpy(t: torch.Tensor) -> np.ndarray:
     """A float32 copy (never a view of env memory, so callers may keep or modify it)."""
     return t.detach().to("cpu", torch.float32).numpy().copy()
 
 
-def _observation_space(sc: Scenario) -> spaces.Dict:
+def observation_space(sc: Scenario, observation: str = "raw") -> spaces.Space:
+    """The observation space of one vehicle: the raw readings' dict, or the ``(9,)`` feature vector."""
+    if observation == "features":
+        width = sum(w for _, w in OBSERVATION_FEATURES)
+        return spaces.Box(-np.inf, np.inf, shape=(width,), dtype=np.float32)
+    return _raw_space(sc)
+
+
+def _raw_space(sc: Scenario) -> spaces.Dict:
     """Observation bounds: those of the TorchRL specs, made finite where the dynamics bound them."""
     r = sc.rect
     # After a step the vehicle is at most one step outside the region, and then the episode ends ("out"); starts
@@ -213,6 +264,7 @@ def register_gym_envs() -> None:
     gymnasium.register(
         id=ENV_ID,
         entry_point=f"{__name__}:PlumeTracingGymEnv",
+        vector_entry_point="plume_rl.envs.gym_vector:PlumeTracingVectorEnv",
         kwargs={"scenario": "paper"},
         max_episode_steps=None,
         nondeterministic=False,

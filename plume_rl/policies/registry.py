@@ -1,7 +1,8 @@
 """Policies by name or path: what ``plume-rl evaluate POLICY`` accepts.
 
 A *policy spec* is a built-in name (:data:`POLICY_NAMES`) or the path of a trained policy: a policy file
-(:mod:`plume_rl.policies.policy_file`) or a training run's folder holding ``policy.pt``. :func:`resolve_policy` turns a
+(:mod:`plume_rl.policies.policy_file`), a training run's folder holding ``policy.pt``, or a Stable-Baselines3 model
+file (``.zip``, :mod:`plume_rl.policies.sb3_policy`; needs the ``sb3`` extra). :func:`resolve_policy` turns a
 spec into a :class:`PolicySpec`: the transforms the policy needs and a ``build(env)`` that makes the module for the
 env it will run in. The optional model-based policies are imported lazily, so that one missing or broken module does
 not take the others down.
@@ -121,6 +122,18 @@ def _trained(path: Path) -> PolicySpec:
     return PolicySpec(name=name, transforms=transforms, factory=factory, source=file, metadata=metadata)
 
 
+def _sb3(path: Path) -> PolicySpec:
+    from plume_rl.policies.sb3_policy import load_sb3_policy
+
+    module = load_sb3_policy(path)
+
+    def factory(env: EnvBase) -> TensorDictModuleBase:
+        return copy.deepcopy(module)
+
+    meta = {"format": "stable-baselines3", "observation": "features" if module.features else "raw"}
+    return PolicySpec(name=path.stem, transforms={}, factory=factory, source=path, metadata=meta)
+
+
 def resolve_policy(spec: str | os.PathLike, *, seed: int = 0) -> PolicySpec:
     """Resolves a policy name or path.
 
@@ -143,12 +156,14 @@ def resolve_policy(spec: str | os.PathLike, *, seed: int = 0) -> PolicySpec:
     if text in _BUILTINS:
         return _builtin(text, seed)
     path = Path(text)
+    if path.is_file() and path.suffix == ".zip":
+        return _sb3(path)
     if path.exists():
         return _trained(path)
     names = ", ".join(POLICY_NAMES)
-    if os.sep in text or "/" in text or path.suffix in (".pt", ".pth"):
+    if os.sep in text or "/" in text or path.suffix in (".pt", ".pth", ".zip"):
         raise FileNotFoundError(
             f"policy '{text}': no such file or folder (give a policy file, a run folder with {POLICY_FILE}, "
-            f"or one of: {names})"
+            f"a Stable-Baselines3 model .zip, or one of: {names})"
         )
     raise ValueError(f"unknown policy '{text}': not a path, and not one of: {names}")
