@@ -14,6 +14,8 @@ theme:
   palette:
     - scheme: default
       primary: indigo
+hooks:
+  - docs/hooks/cli_reference.py
 plugins:
   - search
   - mkdocstrings:
@@ -61,6 +63,7 @@ nav:
       - 9. Sweep seeds and values on Ray: tutorials/sweep-on-ray.md
       - 10. Gymnasium, Stable-Baselines3 and CleanRL: tutorials/gymnasium-and-sb3.md
   - Guides:
+      - Command line: cli.md
       - Training: training.md
       - "Scale-out: sweeps on Ray": scale-out.md
       - Evaluation protocol: evaluation.md
@@ -81,3 +84,4 @@ nav:
       - Runs: api/runs.md
       - Scale-out: api/scaleout.md
   - Development: development.md
+  - Changelog: changelog.md

@@ -13,11 +13,12 @@ set to the file's folder, overrides merged in, the schema checked. Schemas check
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import os
 import types
 import typing
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
@@ -26,8 +27,10 @@ import yaml
 
 __all__ = [
     "ConfigError",
+    "RangeError",
     "available_configs",
     "check",
+    "did_you_mean",
     "find_config",
     "from_dict",
     "load_config",
@@ -48,6 +51,20 @@ class ConfigError(ValueError):
     def at(cls, key: str, source: str | None, message: str) -> ConfigError:
         """The error for ``key`` (dotted) in ``source`` (a file, possibly with overrides): ``'key' in source: ...``."""
         return cls(f"{_where(key, source)}: {message}")
+
+
+class RangeError(ValueError):
+    """A value outside its allowed range or choices, raised by :func:`check`; ``key`` is the name it checked."""
+
+    def __init__(self, message: str, key: str) -> None:
+        super().__init__(message)
+        self.key = key
+
+
+def did_you_mean(word: str, choices: Iterable[str]) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``choices`` to a mistyped ``word``, or ``""`` if none is close."""
+    close = difflib.get_close_matches(word, list(choices), n=1, cutoff=0.6)
+    return f" (did you mean '{close[0]}'?)" if close else ""
 
 
 def _where(path: str, source: str | None) -> str:
@@ -90,12 +107,13 @@ def check(
         note: A reason added after the rule, e.g. ``(evaluation seeds lie above)``.
 
     Raises:
-        ValueError: If ``value`` breaks a bound or is not one of ``one_of``.
+        RangeError: If ``value`` breaks a bound or is not one of ``one_of`` (a ``ValueError`` that knows ``name``,
+            so that :func:`from_dict` names the dotted key).
     """
     suffix = f" {note}" if note else ""
     if one_of is not None:
         if value not in one_of:
-            raise ValueError(f"{name} must be {' or '.join(map(repr, one_of))}{suffix}, got {value!r}")
+            raise RangeError(f"{name} must be {' or '.join(map(repr, one_of))}{suffix}, got {value!r}", name)
         return
     low = (gt, "(", ">") if gt is not None else (ge, "[", ">=") if ge is not None else None
     high = (lt, ")", "<") if lt is not None else (le, "]", "<=") if le is not None else None
@@ -107,7 +125,7 @@ def check(
     else:
         rule = ""
     if integer and (isinstance(value, bool) or not isinstance(value, int)):
-        raise ValueError(f"{name} must be an integer{' ' + rule if rule else ''}{suffix}, got {value!r}")
+        raise RangeError(f"{name} must be an integer{' ' + rule if rule else ''}{suffix}, got {value!r}", name)
     ok = (
         (gt is None or value > gt)
         and (ge is None or value >= ge)
@@ -117,7 +135,7 @@ def check(
     if ok:
         return
     what = "an integer " if integer else ""
-    raise ValueError(f"{name} must be {what}{rule}{suffix}, got {value}")
+    raise RangeError(f"{name} must be {what}{rule}{suffix}, got {value}", name)
 
 
 def _coerce(value: Any, tp: Any, path: str, source: str | None) -> Any:  # noqa: C901 (one branch per type)
@@ -202,7 +220,8 @@ def from_dict(cls: type[T], data: dict[str, Any], *, source: str | None = None, 
     unknown = sorted(set(data) - set(fields))
     if unknown:
         key = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
-        raise ConfigError(f"{_where(key, source)}: unknown key; valid keys here are {sorted(fields)}")
+        hint = did_you_mean(unknown[0], fields)
+        raise ConfigError(f"{_where(key, source)}: unknown key{hint}; valid keys here are {sorted(fields)}")
     kwargs = {}
     for name, value in data.items():
         key = f"{prefix}.{name}" if prefix else name
@@ -216,6 +235,8 @@ def from_dict(cls: type[T], data: dict[str, Any], *, source: str | None = None, 
     except (ValueError, TypeError) as e:
         if isinstance(e, ConfigError):
             raise
+        if isinstance(e, RangeError) and e.key.split(".")[0].split("[")[0] in fields:  # one of this section's keys
+            raise ConfigError(f"{_where(f'{prefix}.{e.key}' if prefix else e.key, source)}: {e}") from e
         raise ConfigError(f"{_where(prefix or cls.__name__, source)}: {e}") from e
 
 
@@ -344,8 +365,9 @@ def find_config(name_or_path: str | os.PathLike, search_dir: str | os.PathLike, 
     if path.suffix not in (".yaml", ".yml"):
         path = Path(search_dir) / f"{text}.yaml"
         if not path.is_file():
+            names = available_configs(search_dir)
             raise FileNotFoundError(
-                f"unknown {what} '{text}': not a built-in ({', '.join(available_configs(search_dir))}) "
+                f"unknown {what} '{text}'{did_you_mean(text, names)}: not a built-in ({', '.join(names)}) "
                 f"and not a .yaml path"
             )
     return path

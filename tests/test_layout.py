@@ -11,7 +11,7 @@ ROOT = Path(__file__).resolve().parents[1] / "plume_rl"
 
 #: Lowest first: a package may import the packages of the layers below its own, never those above or beside it.
 LAYERS: list[set[str]] = [
-    {"files", "config"},
+    {"files", "config", "registration", "progress"},
     {"physics", "transforms"},
     {"envs"},
     {"modules"},
@@ -21,7 +21,7 @@ LAYERS: list[set[str]] = [
     {"demos", "viz"},
     {"training"},
     {"scaleout"},
-    {"cli", "recipes"},
+    {"cli", "recipes", "__main__"},
 ]
 LAYER = {name: i for i, layer in enumerate(LAYERS) for name in layer}
 MAX_LINES = 500

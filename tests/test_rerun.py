@@ -126,3 +126,35 @@ def test_record_view_and_evaluate_cli(tmp_path, capsys):
     assert (tmp_path / "ev-upflow.rrd").is_file() and (tmp_path / "ev-random.rrd").is_file()
     assert main([*ev, "--out", str(tmp_path / "ev2"), "--rerun", str(tmp_path / "ev.txt")]) == 2
     assert not (tmp_path / "ev2").exists()
+
+
+def _views(blueprint):
+    """``{name: contents}`` of every view in a blueprint (containers walked)."""
+    out, todo = {}, [blueprint.root_container]
+    while todo:
+        node = todo.pop()
+        if hasattr(node, "origin"):
+            out[node.name] = node.contents
+        else:
+            todo += list(node.contents)
+    return out
+
+
+@pytest.mark.parametrize(("maps", "alpha_panel"), [(False, False), (True, True)])
+def test_the_layout_plots_each_scale_apart_and_shows_alpha_only_for_maps(maps, alpha_panel):
+    import rerun as rr
+
+    class Policy:  # stands for a policy with or without the DP expert's maps
+        pass
+
+    policy = Policy()
+    if maps:
+        policy.pi = policy.alpha = np.zeros(4)
+    logger = RerunEpisodeLogger(rr.RecordingStream("plume-rl-test"), episodes=1)
+    logger.policy = policy
+    views = _views(logger.blueprint())
+    m = f"{episode_path(0)}/metrics"
+    assert views["reward"] == [f"+ {m}/reward"]  # ±100 on its own axis
+    assert views["readings"] == [f"+ {m}/concentration", f"+ {m}/detection"]
+    assert views["time since detection"] == [f"+ {m}/time_since_detection"]
+    assert ("expert α" in views) is alpha_panel

@@ -25,6 +25,7 @@ from plume_rl.envs.plume_tracing import OUTCOMES
 from plume_rl.envs.scenario import Scenario, load_scenario
 from plume_rl.evaluation.rollout import Policy, finished_rows, rollout_steps
 from plume_rl.files import atomic_directory
+from plume_rl.progress import progress_bar
 from plume_rl.transforms.observation import standard_transforms
 
 __all__ = ["DemoInfo", "collect_demonstrations"]
@@ -207,33 +208,38 @@ def _roll_out(
     kept: list[tuple[TensorDictBase, str]] = []
     outcomes: list[str] = []
     last_report = time.monotonic()
-    for td in rollout_steps(env, policy, env.reset(), limit=limit):
-        if buf is None:
-            keys = sorted(td.keys(True, True), key=str)
-            buf = td.select(*keys).unsqueeze(1).expand(b, max_steps).clone()
-        elif sorted(td.keys(True, True), key=str) != keys:
-            raise RuntimeError(
-                f"the rollout's keys changed between steps: {sorted(map(str, td.keys(True, True)))} != "
-                f"{sorted(map(str, keys))}; a policy must write the same keys every step"
-            )
-        if int(pos.max()) >= max_steps:
-            raise RuntimeError(f"an episode ran past max_steps={max_steps} without a done flag")
-        buf[rows, pos] = td.select(*keys)
-        ended = finished_rows(td)
-        for i, name in ended:
-            outcomes.append(name)
-            if not only_successful or name == "found":
-                ep = buf[i, : int(pos[i]) + 1].clone()
-                ep.set(TRAJ_KEY, torch.full((ep.shape[0],), -(len(kept) + 1), dtype=torch.long, device=ep.device))
-                kept.append((ep, name))
-            if len(outcomes) >= episodes:
-                return kept, outcomes
-        if ended and progress and time.monotonic() - last_report > 2.0:
-            last_report = time.monotonic()
-            print(f"demonstrations: {len(outcomes)}/{episodes} episodes, {len(kept)} kept", file=sys.stderr)
-        done = td.get(("next", "done")).reshape(b)
-        pos = torch.where(done, torch.zeros_like(pos), pos + 1)
-    raise RuntimeError(f"only {len(outcomes)} of {episodes} episodes finished within {limit} steps")
+    bar = progress_bar(episodes, unit="episode", desc="demonstrations", show=None if not progress else False)
+    try:
+        for td in rollout_steps(env, policy, env.reset(), limit=limit):
+            if buf is None:
+                keys = sorted(td.keys(True, True), key=str)
+                buf = td.select(*keys).unsqueeze(1).expand(b, max_steps).clone()
+            elif sorted(td.keys(True, True), key=str) != keys:
+                raise RuntimeError(
+                    f"the rollout's keys changed between steps: {sorted(map(str, td.keys(True, True)))} != "
+                    f"{sorted(map(str, keys))}; a policy must write the same keys every step"
+                )
+            if int(pos.max()) >= max_steps:
+                raise RuntimeError(f"an episode ran past max_steps={max_steps} without a done flag")
+            buf[rows, pos] = td.select(*keys)
+            ended = finished_rows(td)
+            for i, name in ended:
+                outcomes.append(name)
+                bar.update()
+                if not only_successful or name == "found":
+                    ep = buf[i, : int(pos[i]) + 1].clone()
+                    ids = torch.full((ep.shape[0],), -(len(kept) + 1), dtype=torch.long, device=ep.device)
+                    kept.append((ep.set(TRAJ_KEY, ids), name))
+                if len(outcomes) >= episodes:
+                    return kept, outcomes
+            if ended and progress and time.monotonic() - last_report > 2.0:
+                last_report = time.monotonic()
+                print(f"demonstrations: {len(outcomes)}/{episodes} episodes, {len(kept)} kept", file=sys.stderr)
+            done = td.get(("next", "done")).reshape(b)
+            pos = torch.where(done, torch.zeros_like(pos), pos + 1)
+        raise RuntimeError(f"only {len(outcomes)} of {episodes} episodes finished within {limit} steps")
+    finally:
+        bar.close()
 
 
 def _write_storage(kept: list[tuple[TensorDictBase, str]], directory: Path, chunk: int = 65536) -> int:

@@ -34,6 +34,7 @@ from tensordict import TensorDict
 from plume_rl.envs.factory import make_env
 from plume_rl.envs.plume_tracing import OUTCOMES
 from plume_rl.envs.scenario import Scenario, load_scenario
+from plume_rl.registration import ENV_ID, register_gym_envs
 from plume_rl.transforms import OBSERVATION_FEATURES
 
 __all__ = ["ENV_ID", "OBSERVATIONS", "PlumeTracingGymEnv", "register_gym_envs"]
@@ -41,8 +42,6 @@ __all__ = ["ENV_ID", "OBSERVATIONS", "PlumeTracingGymEnv", "register_gym_envs"]
 #: The observation kinds: the raw readings (a dict) or the paper's feature vector.
 OBSERVATIONS: tuple[str, ...] = ("raw", "features")
 
-#: The Gymnasium id of :class:`PlumeTracingGymEnv`.
-ENV_ID = "plume_rl/PlumeTracing-v0"
 
 #: Observation keys, in the order of the observation dict.
 OBS_KEYS: tuple[str, ...] = ("position", "heading", "flow", "concentration", "detection", "time")
@@ -250,22 +249,4 @@ def _raw_space(sc: Scenario) -> spaces.Dict:
             "detection": spaces.Box(0.0, 1.0, shape=(1,), dtype=f32),
             "time": spaces.Box(0.0, t_max, shape=(1,), dtype=f32),
         }
-    )
-
-
-def register_gym_envs() -> None:
-    """Registers ``plume_rl/PlumeTracing-v0`` with Gymnasium; calling it again does nothing.
-
-    No ``max_episode_steps`` is registered: the env truncates itself after the scenario's ``max_steps`` and reports
-    that number in ``env.spec.max_episode_steps``, so ``gymnasium.make`` adds no ``TimeLimit`` that could disagree.
-    """
-    if ENV_ID in gymnasium.registry:
-        return
-    gymnasium.register(
-        id=ENV_ID,
-        entry_point=f"{__name__}:PlumeTracingGymEnv",
-        vector_entry_point="plume_rl.envs.gym_vector:PlumeTracingVectorEnv",
-        kwargs={"scenario": "paper"},
-        max_episode_steps=None,
-        nondeterministic=False,
     )

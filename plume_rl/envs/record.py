@@ -21,6 +21,7 @@ from tensordict import TensorDict
 
 from plume_rl.envs.scenario import Scenario, build_plume_model, load_scenario
 from plume_rl.physics import PlumeModel, Recording, draw_sources, save_recording
+from plume_rl.progress import progress_bar
 
 __all__ = ["grid_points", "record", "record_plume", "simulate"]
 
@@ -119,8 +120,9 @@ def record(
     u = np.empty_like(c)
     v = np.empty_like(c)
     source = (0.0, 0.0)
-    with torch.no_grad():
+    with torch.no_grad(), progress_bar(steps + 1, unit="frame", desc="recording") as bar:
         for k, (model, state) in enumerate(simulate(sc, steps=steps, seed=seed)):
+            bar.update()
             if k == 0:
                 src = model.source(state)[0]
                 source = (float(src[0]), float(src[1]))

@@ -347,7 +347,10 @@ def build_plume_model(scenario: Scenario, device: str = "cpu") -> PlumeModel:
         model = FilamentPlume(
             flow, p.to_params(), region, spin_up=p.spin_up, compile=p.compile, fast_noise=p.fast_noise, fused=p.fused
         )
-        model.releases_per_step(scenario.dt)
     except ValueError as e:
         raise ConfigError(f"'plume' in scenario '{scenario.name}': {e}") from e
+    try:
+        model.releases_per_step(scenario.dt)
+    except ValueError as e:
+        raise ConfigError(f"'plume.release_rate' and 'dt' in scenario '{scenario.name}': {e}") from e
     return model

@@ -31,6 +31,7 @@ from plume_rl.envs.scenario import Scenario
 from plume_rl.evaluation.report import EvaluationReport
 from plume_rl.evaluation.rollout import EpisodeRecord, rollout_steps
 from plume_rl.evaluation.seeds import evaluation_seed
+from plume_rl.progress import progress_bar
 
 __all__ = [
     "EpisodeObserver",
@@ -165,7 +166,7 @@ class Evaluation:
         Trained stochastic policies act deterministically (``ExplorationType.DETERMINISTIC``).
 
         Args:
-            progress: Print one line per wave on stderr.
+            progress: Print one line per wave on stderr (for logs); without it, a progress bar shows on a terminal.
             observer: Sees every wave's reset and steps (e.g. a
                 :class:`~plume_rl.viz.rerun_log.RerunEpisodeLogger`); ``None`` costs nothing.
         """
@@ -174,12 +175,14 @@ class Evaluation:
         was_training = self.policy.training
         self.policy.eval()
         start = time.perf_counter()
+        bar = progress_bar(self.episodes, unit="episode", desc=self.policy_name, show=None if not progress else False)
         try:
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 for w in range(self.waves):
                     recs, n = self._wave(w, observer)
                     records += recs
                     vehicle_steps += n
+                    bar.update(min(len(recs), self.episodes - bar.n))
                     if progress:
                         print(
                             f"{self.policy_name}: wave {w + 1}/{self.waves} done, "
@@ -187,6 +190,7 @@ class Evaluation:
                             file=sys.stderr,
                         )
         finally:
+            bar.close()
             self.policy.train(was_training)
         wall = time.perf_counter() - start
         return EvaluationReport(

@@ -17,6 +17,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import step_mdp
 
 from plume_rl.envs.plume_tracing import OUTCOMES
+from plume_rl.progress import progress_bar
 
 __all__ = ["EpisodeRecord", "Policy", "finished_rows", "rollout_steps", "run_episodes"]
 
@@ -141,17 +142,20 @@ def run_episodes(env: EnvBase, policy: Policy, episodes: int, *, max_steps: int 
     ret = torch.zeros(b, device="cpu")  # per-row tallies on the host, whatever the env's device
     steps = torch.zeros(b, dtype=torch.long, device="cpu")
     out: list[EpisodeRecord] = []
-    for td in rollout_steps(env, policy, env.reset(), limit=limit):
-        ret += td.get(("next", "reward")).reshape(b).cpu()
-        steps += 1
-        ended = finished_rows(td)
-        if ended:
-            for i, o in ended:
-                n = int(steps[i])
-                out.append(EpisodeRecord(o, n, float(ret[i]), row=i, time_to_source=n * dt if o == "found" else _NAN))
-            done = td.get(("next", "done")).reshape(b).cpu()
-            ret[done] = 0.0
-            steps[done] = 0
-            if len(out) >= episodes:
-                return out[:episodes]
+    with progress_bar(episodes, unit="episode", desc="episodes") as bar:
+        for td in rollout_steps(env, policy, env.reset(), limit=limit):
+            ret += td.get(("next", "reward")).reshape(b).cpu()
+            steps += 1
+            ended = finished_rows(td)
+            if ended:
+                for i, o in ended:
+                    n = int(steps[i])
+                    t = n * dt if o == "found" else _NAN
+                    out.append(EpisodeRecord(o, n, float(ret[i]), row=i, time_to_source=t))
+                bar.update(min(len(ended), episodes - bar.n))
+                done = td.get(("next", "done")).reshape(b).cpu()
+                ret[done] = 0.0
+                steps[done] = 0
+                if len(out) >= episodes:
+                    return out[:episodes]
     raise RuntimeError(f"only {len(out)} of {episodes} episodes finished within {limit} steps")

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDict
 
+from plume_rl.config import check
 from plume_rl.physics import fused as fused_kernels
 from plume_rl.physics.euler_maruyama import advance_on_grid, advance_with_velocity
 from plume_rl.physics.flow import FarrellFlow, Flow, fast_tensordict, upwind_substep_fused
@@ -52,11 +53,9 @@ class FilamentParams:
 
     def __post_init__(self) -> None:
         for name in ("release_rate", "max_age", "initial_size", "amount"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"FilamentParams.{name} must be > 0, got {getattr(self, name)}")
+            check(name, getattr(self, name), gt=0)
         for name in ("growth_rate", "dispersion", "region_margin"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"FilamentParams.{name} must be >= 0, got {getattr(self, name)}")
+            check(name, getattr(self, name), ge=0)
 
     @property
     def capacity(self) -> int:

@@ -17,10 +17,13 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from tensordict.nn import TensorDictModuleBase
-from torchrl.envs import EnvBase
+from plume_rl.config import did_you_mean
+
+if TYPE_CHECKING:  # annotations only: the registry's names load without torch
+    from tensordict.nn import TensorDictModuleBase
+    from torchrl.envs import EnvBase
 
 __all__ = ["POLICY_FILE", "POLICY_NAMES", "PolicySpec", "resolve_policy"]
 
@@ -166,4 +169,4 @@ def resolve_policy(spec: str | os.PathLike, *, seed: int = 0) -> PolicySpec:
             f"policy '{text}': no such file or folder (give a policy file, a run folder with {POLICY_FILE}, "
             f"a Stable-Baselines3 model .zip, or one of: {names})"
         )
-    raise ValueError(f"unknown policy '{text}': not a path, and not one of: {names}")
+    raise ValueError(f"unknown policy '{text}'{did_you_mean(text, POLICY_NAMES)}: not a path, and not one of: {names}")

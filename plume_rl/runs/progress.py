@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-import sys
+
+from plume_rl.progress import progress_bar
 
 __all__ = ["ProgressBar"]
 
@@ -18,21 +19,10 @@ class ProgressBar:
     """
 
     def __init__(self, total_frames: int, *, initial: int = 0, disable: bool | None = None) -> None:
-        from tqdm.auto import tqdm
-
-        if disable is None:
-            disable = not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty())
         self.episodes = 0
         self.success_rate = math.nan
-        self._bar = tqdm(
-            total=total_frames,
-            initial=initial,
-            unit="frame",
-            unit_scale=True,
-            dynamic_ncols=True,
-            disable=disable,
-            file=sys.stderr,
-        )
+        show = None if disable is None else not disable
+        self._bar = progress_bar(total_frames, unit="frame", show=show, initial=initial, unit_scale=True)
 
     @property
     def n(self) -> int:

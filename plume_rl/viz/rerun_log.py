@@ -277,25 +277,37 @@ class RerunEpisodeLogger:
 
     # ------------------------------------------------------------------ blueprint
     def blueprint(self) -> rrb.Blueprint:
-        """The default layout: one tab per episode, the map (without ``α``) beside the time series and ``α``."""
+        """The default layout: one tab per episode, the map (without ``α``) beside the time series (and ``α``).
+
+        The time series get a plot per scale: the reward (±100 at the end of an episode), the readings (concentration
+        and detection, order one) and the time since the last detection (seconds). The ``α`` map is shown only for a
+        policy that has one (the DP expert).
+        """
         tabs = []
+        policy = getattr(self, "policy", None)  # set by the first on_reset
+        maps = hasattr(policy, "pi") and hasattr(policy, "alpha")
         for row in self.rows or range(self.episodes):
-            p = episode_path(row)
+            p, m = episode_path(row), f"{episode_path(row)}/metrics"
+            side: list[Any] = [
+                rrb.TimeSeriesView(origin=m, contents=[f"+ {m}/reward"], name="reward"),
+                rrb.TimeSeriesView(origin=m, contents=[f"+ {m}/concentration", f"+ {m}/detection"], name="readings"),
+                rrb.TimeSeriesView(origin=m, contents=[f"+ {m}/time_since_detection"], name="time since detection"),
+            ]
+            if maps:
+                side.append(
+                    rrb.Spatial2DView(
+                        origin=f"{p}/world",
+                        contents=[f"+ {p}/world/map", f"+ {p}/world/map/expert/alpha", f"+ {p}/world/map/region"],
+                        name="expert α",
+                    )
+                )
+            side.append(rrb.TextLogView(origin=p, name="outcome"))
             tabs.append(
                 rrb.Horizontal(
                     rrb.Spatial2DView(
                         origin=f"{p}/world", contents=["+ $origin/**", f"- {p}/world/map/expert/alpha"], name="map"
                     ),
-                    rrb.Vertical(
-                        rrb.TimeSeriesView(origin=f"{p}/metrics", name="signals"),
-                        rrb.Spatial2DView(
-                            origin=f"{p}/world",
-                            contents=[f"+ {p}/world/map", f"+ {p}/world/map/expert/alpha", f"+ {p}/world/map/region"],
-                            name="expert α",
-                        ),
-                        rrb.TextLogView(origin=p, name="outcome"),
-                        row_shares=[3, 2, 1],
-                    ),
+                    rrb.Vertical(*side, row_shares=[2, 2, 2, 3, 1] if maps else [2, 2, 2, 1]),
                     column_shares=[3, 2],
                     name=f"episode {row}",
                 )
@@ -354,9 +366,10 @@ def rrd_file(
     rec = rr.RecordingStream("plume-rl", recording_id=recording_id)
     logger = RerunEpisodeLogger(rec, **logger_args)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    rec.save(tmp, default_blueprint=logger.blueprint())
+    rec.save(tmp)
     try:
         yield logger
+        rec.send_blueprint(logger.blueprint())  # at the end: the layout depends on the policy (maps or none)
         rec.flush()
         rec.disconnect()
         os.link(tmp, path)  # fails rather than overwrite a file made meanwhile
