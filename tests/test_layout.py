@@ -21,7 +21,8 @@ LAYERS: list[set[str]] = [
     {"demos", "viz"},
     {"training"},
     {"scaleout"},
-    {"cli", "recipes", "__main__"},
+    {"cli", "recipes"},
+    {"__main__"},  # python -m plume_rl: the command, above everything
 ]
 LAYER = {name: i for i, layer in enumerate(LAYERS) for name in layer}
 MAX_LINES = 500
