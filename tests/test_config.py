@@ -56,7 +56,8 @@ def test_load_config_by_name_or_path_with_base_dir_and_overrides(tmp_path: Path)
     assert cfg.inner.rate == 1.0 and source.endswith("(with overrides ['inner.rate=1'])")
     again, _ = load_config(_Schema, cfg, search_dir=".", what="thing", overrides={"name": "again"})
     assert again.name == "again" and again.base_dir == cfg.base_dir
-    with pytest.raises(ConfigError, match=r"'inner.rate' in .*mine.yaml \(with overrides \['inner'\]\): rate must be in"):
+    bad_rate = r"'inner.rate' in .*mine.yaml \(with overrides \['inner'\]\): rate must be in"
+    with pytest.raises(ConfigError, match=bad_rate):
         load_config(_Schema, "mine", search_dir=tmp_path, what="thing", overrides={"inner": {"rate": 2}})
     with pytest.raises(FileNotFoundError, match=r"unknown thing 'nope': not a built-in \(mine\)"):
         load_config(_Schema, "nope", search_dir=tmp_path, what="thing")
