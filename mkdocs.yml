@@ -66,6 +66,7 @@ nav:
       - Command line: cli.md
       - Training: training.md
       - "Scale-out: sweeps on Ray": scale-out.md
+      - Collectors and parallel envs: collectors.md
       - Evaluation protocol: evaluation.md
       - Classical baselines: baselines.md
       - Demonstrations: demonstrations.md
