@@ -6,6 +6,7 @@ site_dir: site
 strict: true
 theme:
   name: material
+  font: false  # system fonts: the site loads nothing from the internet (MathJax is vendored below)
   features:
     - navigation.sections
     - navigation.top
@@ -42,7 +43,7 @@ markdown_extensions:
   - pymdownx.arithmatex:
       generic: true
 extra_javascript:
-  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+  - assets/mathjax/es5/tex-mml-chtml.js  # MathJax 3.2.2 (Apache-2.0), from its npm package: the docs work offline
 nav:
   - Home: index.md
   - Concepts:
