@@ -208,7 +208,7 @@ def _roll_out(
     kept: list[tuple[TensorDictBase, str]] = []
     outcomes: list[str] = []
     last_report = time.monotonic()
-    bar = progress_bar(episodes, unit="episode", desc="demonstrations", show=None if not progress else False)
+    bar = progress_bar(episodes, unit="episode", desc="demonstrations", show=False if progress else None)
     try:
         for td in rollout_steps(env, policy, env.reset(), limit=limit):
             if buf is None:

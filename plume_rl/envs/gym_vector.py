@@ -145,9 +145,7 @@ class PlumeTracingVectorEnv(gymnasium.vector.VectorEnv):
         if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP:
             return self._step_same(td)
         out = self.torchrl_env.step(td)["next"]
-        reward = _to_numpy(out["reward"]).reshape(-1).astype(np.float64)
-        terminated = _to_numpy(out["terminated"]).reshape(-1).astype(bool)
-        truncated = _to_numpy(out["truncated"]).reshape(-1).astype(bool)
+        reward, terminated, truncated = _transition(out)
         if self._pending.any():  # the rows that ended last step start their next episode instead
             out = self.torchrl_env.reset(out.clone(recurse=False).set("_reset", self._column(self._pending)))
             reward[self._pending], terminated[self._pending], truncated[self._pending] = 0.0, False, False
@@ -162,9 +160,7 @@ class PlumeTracingVectorEnv(gymnasium.vector.VectorEnv):
     def _step_same(self, td: TensorDict) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         stepped, root = self.torchrl_env.step_and_maybe_reset(td)
         out = stepped["next"]
-        reward = _to_numpy(out["reward"]).reshape(-1).astype(np.float64)
-        terminated = _to_numpy(out["terminated"]).reshape(-1).astype(bool)
-        truncated = _to_numpy(out["truncated"]).reshape(-1).astype(bool)
+        reward, terminated, truncated = _transition(out)
         info = self._info(root)
         done = terminated | truncated
         if done.any():
@@ -200,6 +196,13 @@ class PlumeTracingVectorEnv(gymnasium.vector.VectorEnv):
         outcome = np.array([OUTCOMES[i] for i in td["outcome"].reshape(-1).tolist()])
         every = np.ones(self.num_envs, dtype=bool)
         return {"source": _to_numpy(td["truth", "source"]), "outcome": outcome, "_source": every, "_outcome": every}
+
+
+def _transition(out: TensorDict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A step's ``reward`` (float64), ``terminated`` and ``truncated`` (bool), each ``(N,)``: copies, safe to edit."""
+    reward = out["reward"].detach().reshape(-1).to("cpu", torch.float64).numpy().copy()
+    terminated, truncated = (out[k].reshape(-1).cpu().numpy().copy() for k in ("terminated", "truncated"))
+    return reward, terminated, truncated
 
 
 def _row(obs: Any, i: int) -> Any:

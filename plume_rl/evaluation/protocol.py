@@ -175,7 +175,7 @@ class Evaluation:
         was_training = self.policy.training
         self.policy.eval()
         start = time.perf_counter()
-        bar = progress_bar(self.episodes, unit="episode", desc=self.policy_name, show=None if not progress else False)
+        bar = progress_bar(self.episodes, unit="episode", desc=self.policy_name, show=False if progress else None)
         try:
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 for w in range(self.waves):
