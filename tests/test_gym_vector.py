@@ -8,9 +8,11 @@ import torch
 import plume_rl  # noqa: F401 - registers the env
 from plume_rl.envs.gym import ENV_ID, PlumeTracingGymEnv
 from plume_rl.envs.gym_vector import PlumeTracingVectorEnv
+from plume_rl.physics import fused as fused_loops
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
+needs_numba = pytest.mark.skipif(not fused_loops.AVAILABLE, reason="needs Numba (the fast extra)")
 FAST = {"scenario": "steady", "max_steps": 6, "plume": {"spin_up": 10.0}}
 
 
@@ -63,9 +65,10 @@ def test_next_step_autoreset_ignores_the_action_and_starts_the_next_episode():
     assert all(np.array_equal(a[0]["position"], b[0]["position"]) for a, b in zip(steps, again, strict=True))
 
 
-def test_a_one_env_vector_matches_the_single_env():
-    single = PlumeTracingGymEnv(**FAST)
-    vec = PlumeTracingVectorEnv(1, **FAST)
+@pytest.mark.parametrize("fused", [False, pytest.param(True, marks=needs_numba)])
+def test_a_one_env_vector_matches_the_single_env(fused):
+    single = PlumeTracingGymEnv(**{**FAST, "plume": {**FAST["plume"], "fused": fused}})
+    vec = PlumeTracingVectorEnv(1, fused=fused, **FAST)
     o1, _ = single.reset(seed=5)
     o2, _ = vec.reset(seed=5)
     for i in range(5):
@@ -74,6 +77,19 @@ def test_a_one_env_vector_matches_the_single_env():
         o1, r1, *_ = single.step(a)
         o2, r2, *_ = vec.step(a.reshape(1, 1))
         assert r1 == r2[0]
+
+
+def test_the_vector_env_picks_the_fused_loops_where_numba_is_and_says_so():
+    default = PlumeTracingVectorEnv(2, **FAST)
+    assert default.scenario.plume.fused is fused_loops.AVAILABLE
+    assert default.metadata["plume_core"] == ("fused" if fused_loops.AVAILABLE else "eager")
+    assert default.scenario.plume.spin_up == 10.0  # the rest of the plume override is kept
+    eager = PlumeTracingVectorEnv(2, fused=False, **FAST)
+    assert not eager.scenario.plume.fused and eager.metadata["plume_core"] == "eager"
+    given = PlumeTracingVectorEnv(2, scenario="steady", max_steps=6, plume={"spin_up": 10.0, "fused": False})
+    assert not given.scenario.plume.fused  # an explicit override is obeyed
+    with pytest.raises(ValueError, match="fused=True contradicts the override"):
+        PlumeTracingVectorEnv(2, fused=True, scenario="steady", plume={"fused": False})
 
 
 def test_same_step_autoreset_reports_the_final_observation():

@@ -11,7 +11,9 @@
     obs, reward, terminated, truncated, info = envs.step(envs.action_space.sample())
 
 One batched TorchRL env steps every vehicle at once, instead of ``N`` single envs one after the other (Gymnasium's
-``"sync"`` mode) or in ``N`` processes (``"async"``); ``benchmarks/gym_vector.py`` measures the difference.
+``"sync"`` mode) or in ``N`` processes (``"async"``); ``benchmarks/gym_vector.py`` measures the difference. Being
+the throughput path, it runs the plume as fused Numba loops (``plume.fused``) whenever Numba is installed (the
+``fast`` extra) and the device is the CPU, unless told otherwise (``fused=False``).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from plume_rl.envs.factory import make_env
 from plume_rl.envs.gym import _to_numpy, check_observation, load_gym_scenario, observation_space, observations
 from plume_rl.envs.plume_tracing import OUTCOMES
 from plume_rl.envs.scenario import Scenario
+from plume_rl.physics import fused as fused_loops
 
 __all__ = ["PlumeTracingVectorEnv"]
 
@@ -42,7 +45,8 @@ class PlumeTracingVectorEnv(gymnasium.vector.VectorEnv):
     Each sub-env is one row of a batched :class:`~plume_rl.envs.PlumeTracingEnv` (one vehicle per plume, as
     :class:`~plume_rl.envs.gym.PlumeTracingGymEnv`); observations, actions and spaces are those of the single env with
     a leading batch dimension. ``info`` holds ``source`` ``(N, 2)`` and ``outcome`` ``(N,)`` (strings), each with its
-    ``_``-prefixed mask, as Gymnasium's vector envs do.
+    ``_``-prefixed mask, as Gymnasium's vector envs do. ``metadata["plume_core"]`` says which plume kernels run
+    (``"fused"`` or ``"eager"``).
 
     **Autoreset** follows Gymnasium 1.x (``metadata["autoreset_mode"]``):
 
@@ -62,13 +66,18 @@ class PlumeTracingVectorEnv(gymnasium.vector.VectorEnv):
         seed: Seed of the batched env until the first seeded ``reset``; ``None`` draws one from the OS.
         device: Torch device of the batched env.
         observation: ``"raw"`` (a dict of the readings) or ``"features"`` (the paper's 9 features).
+        fused: Whether the plume runs as fused Numba loops (``plume.fused``: ~5x the eager kernels' speed at one
+            plume per vehicle; another random stream with the same statistics). ``None`` (default): as a
+            ``plume={"fused": ...}`` override says if one is given, else fused when Numba is installed and the
+            device is the CPU. ``True`` without Numba is an ``ImportError``.
         autoreset_mode: ``"next_step"`` or ``"same_step"`` (see above).
         render_mode: Only ``None``.
         **overrides: Scenario values to replace, e.g. ``max_steps=200``.
 
     Raises:
         TypeError: On an unknown keyword (neither an argument nor a scenario key).
-        ValueError: On a bad ``num_envs``, ``observation``, ``autoreset_mode`` or ``render_mode``.
+        ValueError: On a bad ``num_envs``, ``observation``, ``autoreset_mode`` or ``render_mode``, or a ``fused``
+            that contradicts a ``plume={"fused": ...}`` override.
     """
 
     def __init__(
@@ -79,6 +88,7 @@ class PlumeTracingVectorEnv(gymnasium.vector.VectorEnv):
         seed: int | None = None,
         device: str = "cpu",
         observation: Literal["raw", "features"] = "raw",
+        fused: bool | None = None,
         autoreset_mode: Literal["next_step", "same_step"] = "next_step",
         render_mode: str | None = None,
         **overrides: Any,
@@ -89,11 +99,16 @@ class PlumeTracingVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError(f"PlumeTracingVectorEnv supports render_mode=None only, got {render_mode!r}")
         if autoreset_mode not in _MODES:
             raise ValueError(f"autoreset_mode must be one of {sorted(_MODES)}, got {autoreset_mode!r}")
+        overrides = _with_plume_core(overrides, fused, device)
         self.scenario = load_gym_scenario(type(self).__name__, scenario, overrides)
         self.observation = check_observation(observation)
         self.num_envs = num_envs
         self.render_mode = None
-        self.metadata = {"render_modes": [], "autoreset_mode": _MODES[autoreset_mode]}
+        self.metadata = {
+            "render_modes": [],
+            "autoreset_mode": _MODES[autoreset_mode],
+            "plume_core": "fused" if self.scenario.plume.fused and torch.device(device).type == "cpu" else "eager",
+        }
         self._device = device
         self.single_observation_space = observation_space(self.scenario, self.observation)
         self.single_action_space = gymnasium.spaces.Box(-np.pi, np.pi, shape=(1,), dtype=np.float32)
@@ -196,6 +211,21 @@ class PlumeTracingVectorEnv(gymnasium.vector.VectorEnv):
         outcome = np.array([OUTCOMES[i] for i in td["outcome"].reshape(-1).tolist()])
         every = np.ones(self.num_envs, dtype=bool)
         return {"source": _to_numpy(td["truth", "source"]), "outcome": outcome, "_source": every, "_outcome": every}
+
+
+def _with_plume_core(overrides: dict[str, Any], fused: bool | None, device: str) -> dict[str, Any]:
+    """``overrides`` with ``plume.fused`` set from the ``fused`` argument (see :class:`PlumeTracingVectorEnv`)."""
+    plume = overrides.get("plume")
+    given = plume.get("fused") if isinstance(plume, dict) else None
+    if fused is not None and given is not None and bool(given) != bool(fused):
+        raise ValueError(f"fused={fused!r} contradicts the override plume={{'fused': {given!r}}}: give one of them")
+    if fused is None:
+        fused = given if given is not None else fused_loops.AVAILABLE and torch.device(device).type == "cpu"
+    if fused and not fused_loops.AVAILABLE:
+        raise ImportError("fused=True needs Numba: pip install 'plume-rl[fast]'")
+    if not isinstance(plume, dict | None):
+        return overrides  # a malformed plume override: load_scenario names it
+    return {**overrides, "plume": {**(plume or {}), "fused": bool(fused)}}
 
 
 def _transition(out: TensorDict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -48,6 +48,8 @@ class PlumeVecEnv(VecEnv):
         seed: Seed until the first ``seed()`` call; ``None`` draws one from the OS.
         device: Torch device of the batched env.
         observation: ``"features"`` (default: a ``Box`` for ``"MlpPolicy"``) or ``"raw"`` (a ``Dict``).
+        fused: The plume kernels, as :class:`~plume_rl.envs.gym_vector.PlumeTracingVectorEnv` takes them (``None``:
+            fused loops when Numba is installed and the device is the CPU).
         **overrides: Scenario values to replace, e.g. ``max_steps=200``.
     """
 
@@ -59,6 +61,7 @@ class PlumeVecEnv(VecEnv):
         seed: int | None = None,
         device: str = "cpu",
         observation: str = "features",
+        fused: bool | None = None,
         **overrides: Any,
     ) -> None:
         self.venv = PlumeTracingVectorEnv(
@@ -67,6 +70,7 @@ class PlumeVecEnv(VecEnv):
             seed=seed,
             device=device,
             observation=observation,  # type: ignore[arg-type]
+            fused=fused,
             autoreset_mode="same_step",
             **overrides,
         )
