@@ -19,6 +19,7 @@ LAYERS: list[set[str]] = [
     {"runs"},
     {"evaluation"},
     {"demos", "viz"},
+    {"analysis"},
     {"training"},
     {"scaleout"},
     {"cli", "recipes"},

@@ -7,7 +7,8 @@ runs the evaluation protocol (fixed episodes, Table I's metrics) for one or more
 (:func:`plume_rl.evaluation.compare.prepare_comparison`); ``plume-rl scenarios`` lists the built-in scenarios;
 ``plume-rl record POLICY --out FILE.rrd`` records episodes for the rerun viewer and ``plume-rl record --out
 FILE.npz`` writes the simulator's plume to a recorded-plume file; ``plume-rl view FILE.rrd`` opens a recording in
-the rerun viewer; ``plume-rl demos`` writes expert demonstrations; ``plume-rl train`` and ``plume-rl reproduce``
+the rerun viewer; ``plume-rl stats`` measures a plume's intermittency, width and meander (:mod:`plume_rl.analysis`);
+``plume-rl demos`` writes expert demonstrations; ``plume-rl train`` and ``plume-rl reproduce``
 train recipes; ``plume-rl sweep`` trains many seeds and grid values on Ray Tune and ``plume-rl aggregate`` reports
 over run folders (:mod:`plume_rl.scaleout.cli`).
 
@@ -36,6 +37,7 @@ from collections.abc import Iterator, Sequence
 from plume_rl.cli.evaluate import add_evaluate, add_run, add_scenarios
 from plume_rl.cli.options import Parser
 from plume_rl.cli.record import add_record, add_view
+from plume_rl.cli.stats import add_stats
 from plume_rl.cli.train import add_demos, add_reproduce, add_train
 
 __all__ = ["build_parser", "main"]
@@ -58,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_scenarios(sub)
     add_record(sub)
     add_view(sub)
+    add_stats(sub)
     add_demos(sub)
     add_train(sub)
     add_reproduce(sub)
