@@ -56,7 +56,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
 
     # ---- Environment: the standard observation stack (+ the (o, a) history for the memoryless DDPG)
     env_recipe = WorkerEnv(
-        cfg.scenario,
+        cfg.env.training_scenario(cfg.scenario),  # env.scenarios: one block of vehicles per scenario
         cfg.env.num_envs,
         seed=seed,
         device=cfg.device,

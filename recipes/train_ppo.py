@@ -67,7 +67,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
 
     # ---- env: base env (own generator), standard observation stack, LSTM primers when recurrent ------------
     env_recipe = WorkerEnv(
-        cfg.scenario,
+        cfg.env.training_scenario(cfg.scenario),  # env.scenarios: one block of vehicles per scenario
         cfg.env.num_envs,
         seed=seed,
         device=cfg.device,

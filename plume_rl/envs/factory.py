@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from typing import Any, Literal, overload
 
-from torchrl.envs import TransformedEnv
+from torchrl.envs import EnvBase, TransformedEnv
 
 from plume_rl.envs.plume_tracing import PlumeTracingEnv
 from plume_rl.envs.scenario import Scenario, load_scenario
@@ -40,7 +40,7 @@ def make_env(
 
 
 def make_env(
-    scenario: str | os.PathLike | Scenario = "paper",
+    scenario: str | os.PathLike | Scenario | list | tuple = "paper",
     num_envs: int = 1,
     *,
     seed: int | None = None,
@@ -48,11 +48,13 @@ def make_env(
     transforms: bool = False,
     spare_plumes: int | None = None,
     **overrides: Any,
-) -> PlumeTracingEnv | TransformedEnv:
+) -> PlumeTracingEnv | TransformedEnv | EnvBase:
     """Builds a batched :class:`PlumeTracingEnv`, bare or under the standard observation stack.
 
     Args:
-        scenario: A built-in scenario name (``paper``, ``steady``, ``meander``), a YAML path, or a :class:`Scenario`.
+        scenario: A built-in scenario name (``paper``, ``steady``, ``meander``, ``turbulent``), a YAML path, or a
+            :class:`Scenario`; or a list of them: a :class:`~plume_rl.envs.mixture.ScenarioMixtureEnv` with
+            ``num_envs / len(list)`` vehicles on each (domain randomisation; the overrides apply to each).
         num_envs: Number of vehicles ``B``; must be a multiple of the scenario's ``vehicles_per_plume`` ``K``, and
             ``B / K`` independent plumes are simulated.
         seed: Seed of the env's random generator.
@@ -68,6 +70,17 @@ def make_env(
     Raises:
         ValueError: If ``num_envs`` is not a positive multiple of ``vehicles_per_plume``, or the scenario is invalid.
     """
+    if isinstance(scenario, list | tuple):  # domain randomisation: one block of vehicles per scenario
+        from plume_rl.envs.mixture import ScenarioMixtureEnv
+
+        env: EnvBase = ScenarioMixtureEnv(
+            [load_scenario(s, **overrides) for s in scenario], num_envs, device=device, seed=seed
+        )
+        if transforms:
+            from plume_rl.transforms import standard_transforms
+
+            return standard_transforms(env)
+        return env
     sc = load_scenario(scenario, **overrides)
     k = sc.vehicles_per_plume
     if num_envs < 1 or num_envs % k:

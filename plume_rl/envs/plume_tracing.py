@@ -13,7 +13,7 @@ from torchrl.envs import EnvBase
 from plume_rl.envs.scenario import Scenario, build_plume_model, check_plume_memory, load_scenario
 from plume_rl.physics import PlumeModel, draw_sources, wrap_angle
 
-__all__ = ["OUTCOMES", "PlumeTracingEnv"]
+__all__ = ["OUTCOMES", "PlumeTracingEnv", "plume_tracing_specs"]
 
 #: Episode outcomes, indexed by the ``outcome`` entry (0 while the episode runs).
 OUTCOMES: tuple[str, ...] = ("running", "found", "lost", "out", "timeout")
@@ -208,41 +208,9 @@ class PlumeTracingEnv(EnvBase):
         return obs.update({"terminated": false, "truncated": false.clone(), "done": false.clone()})
 
     def _make_spec(self) -> None:
-        b, dev = self.batch_size[0], self.device
-        f32 = torch.float32
-        self.observation_spec = Composite(
-            position=Unbounded(shape=(b, 2), dtype=f32, device=dev),
-            heading=Bounded(low=-math.pi, high=math.pi, shape=(b, 1), dtype=f32, device=dev),
-            flow=Unbounded(shape=(b, 2), dtype=f32, device=dev),
-            concentration=Bounded(low=0.0, high=math.inf, shape=(b, 1), dtype=f32, device=dev),
-            detection=Bounded(low=0.0, high=1.0, shape=(b, 1), dtype=f32, device=dev),
-            time=Unbounded(shape=(b, 1), dtype=f32, device=dev),
-            outcome=Categorical(len(OUTCOMES), shape=(b, 1), dtype=torch.long, device=dev),
-            truth=Composite(source=Unbounded(shape=(b, 2), dtype=f32, device=dev), shape=(b,), device=dev),
-            vehicle=Composite(
-                since=Unbounded(shape=(b, 1), dtype=f32, device=dev),
-                steps=Unbounded(shape=(b, 1), dtype=torch.long, device=dev),
-                shape=(b,),
-                device=dev,
-            ),
-            shape=(b,),
-            device=dev,
-        )
-        # What _step reads besides the action: the vehicles' state, carried from one step to the next by TorchRL.
-        obs = self.observation_spec
-        self.state_spec = Composite(
-            position=obs["position"].clone(),
-            time=obs["time"].clone(),
-            vehicle=obs["vehicle"].clone(),
-            shape=(b,),
-            device=dev,
-        )
-        self.action_spec = Bounded(low=-math.pi, high=math.pi, shape=(b, 1), dtype=f32, device=dev)
-        self.reward_spec = Unbounded(shape=(b, 1), dtype=f32, device=dev)
-        done = Categorical(2, shape=(b, 1), dtype=torch.bool, device=dev)
-        self.full_done_spec = Composite(
-            done=done.clone(), terminated=done.clone(), truncated=done.clone(), shape=(b,), device=dev
-        )
+        specs = plume_tracing_specs(self.batch_size[0], self.device)
+        self.observation_spec, self.state_spec = specs["observation"], specs["state"]
+        self.action_spec, self.reward_spec, self.full_done_spec = specs["action"], specs["reward"], specs["done"]
 
     def _set_seed(self, seed: int | None) -> None:
         # A new seed starts everything afresh (spares included), so that set_seed(s); reset() repeats an episode.
@@ -343,11 +311,12 @@ class PlumeTracingEnv(EnvBase):
             flow = self.model.velocity(self._active, pts).reshape(-1, 2)
         else:
             idx = plumes.nonzero().squeeze(-1)
-            sub = self._active[idx]
             c = torch.zeros(p, k, device=self.device)
             f = torch.zeros(p, k, 2, device=self.device)
-            c[idx] = self.model.concentration(sub, pts[idx])
-            f[idx] = self.model.velocity(sub, pts[idx])
+            if idx.numel():  # none: a scenario mixture's block with no vehicle to reset
+                sub = self._active[idx]
+                c[idx] = self.model.concentration(sub, pts[idx])
+                f[idx] = self.model.velocity(sub, pts[idx])
             conc, flow = c.reshape(-1), f.reshape(-1, 2)
         if sensor.concentration_noise > 0:
             noise = torch.randn(conc.shape, generator=self.rng, device=self.device)
@@ -410,6 +379,49 @@ class PlumeTracingEnv(EnvBase):
         if self._plume is None:
             raise RuntimeError("reset the env before querying the plume")
         return self.model.velocity(self._active, points.to(self.device))
+
+
+def plume_tracing_specs(b: int, dev: torch.device) -> dict[str, Composite | Bounded | Unbounded]:
+    """The specs of ``b`` vehicles (the contract of :class:`PlumeTracingEnv` and of every env built like it).
+
+    Returns:
+        ``observation``, ``state`` (what ``_step`` reads besides the action), ``action``, ``reward`` and ``done``.
+    """
+    f32 = torch.float32
+    observation = Composite(
+        position=Unbounded(shape=(b, 2), dtype=f32, device=dev),
+        heading=Bounded(low=-math.pi, high=math.pi, shape=(b, 1), dtype=f32, device=dev),
+        flow=Unbounded(shape=(b, 2), dtype=f32, device=dev),
+        concentration=Bounded(low=0.0, high=math.inf, shape=(b, 1), dtype=f32, device=dev),
+        detection=Bounded(low=0.0, high=1.0, shape=(b, 1), dtype=f32, device=dev),
+        time=Unbounded(shape=(b, 1), dtype=f32, device=dev),
+        outcome=Categorical(len(OUTCOMES), shape=(b, 1), dtype=torch.long, device=dev),
+        truth=Composite(source=Unbounded(shape=(b, 2), dtype=f32, device=dev), shape=(b,), device=dev),
+        vehicle=Composite(
+            since=Unbounded(shape=(b, 1), dtype=f32, device=dev),
+            steps=Unbounded(shape=(b, 1), dtype=torch.long, device=dev),
+            shape=(b,),
+            device=dev,
+        ),
+        shape=(b,),
+        device=dev,
+    )
+    # What _step reads besides the action: the vehicles' state, carried from one step to the next by TorchRL.
+    state = Composite(
+        position=observation["position"].clone(),
+        time=observation["time"].clone(),
+        vehicle=observation["vehicle"].clone(),
+        shape=(b,),
+        device=dev,
+    )
+    done = Categorical(2, shape=(b, 1), dtype=torch.bool, device=dev)
+    return {
+        "observation": observation,
+        "state": state,
+        "action": Bounded(low=-math.pi, high=math.pi, shape=(b, 1), dtype=f32, device=dev),
+        "reward": Unbounded(shape=(b, 1), dtype=f32, device=dev),
+        "done": Composite(done=done.clone(), terminated=done.clone(), truncated=done.clone(), shape=(b,), device=dev),
+    }
 
 
 def _check_finite(action: torch.Tensor) -> None:

@@ -64,7 +64,7 @@ def seed_everything(seed: int) -> int:
 
 
 def training_env(
-    scenario: str,
+    scenario: str | tuple[str, ...],
     num_envs: int,
     *,
     seed: int,
@@ -73,8 +73,17 @@ def training_env(
     window: int = 5,
     overrides: Mapping[str, Any] | None = None,
 ) -> EnvBase:
-    """The batched training env with the standard observation stack (``history`` (o, a) pairs for MLPs)."""
-    base = make_env(scenario, num_envs, seed=seed, device=device, **dict(overrides or {}))
+    """The batched training env with the standard observation stack (``history`` (o, a) pairs for MLPs).
+
+    A tuple of scenarios builds a :class:`~plume_rl.envs.mixture.ScenarioMixtureEnv` (domain randomisation).
+    """
+    base = make_env(
+        list(scenario) if isinstance(scenario, tuple) else scenario,
+        num_envs,
+        seed=seed,
+        device=device,
+        **dict(overrides or {}),
+    )
     return standard_transforms(base, history=history, window=window)
 
 

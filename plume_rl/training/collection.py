@@ -52,7 +52,7 @@ class WorkerEnv:
     ``seed``, so that a run with workers is reproducible.
 
     Attributes:
-        scenario: Scenario name or YAML path.
+        scenario: Scenario name or YAML path, or a tuple of them (a scenario mixture: domain randomisation).
         num_envs: Vehicles in the worker's batched env.
         seed: The worker env's seed (a training seed, below the evaluation seeds).
         device: Torch device.
@@ -62,7 +62,7 @@ class WorkerEnv:
         primers: The ``TensorDictPrimer`` transforms of the recurrent networks (:func:`plume_rl.modules.make_primers`).
     """
 
-    scenario: str
+    scenario: str | tuple[str, ...]
     num_envs: int
     seed: int
     device: str = "cpu"

@@ -219,7 +219,15 @@ def _check_references(cfg: RecipeConfig, source: str) -> None:
         raise FileNotFoundError(f"'scenario' in {source}: {e}") from None
     except ConfigError as e:
         raise ConfigError(f"'scenario' / 'env.overrides' in {source}: {e}") from None
-    if cfg.env.num_envs % sc.vehicles_per_plume:
+    if cfg.env.scenarios:
+        from plume_rl.envs.mixture import check_mixture
+
+        try:
+            mix = [load_scenario(s, **cfg.env.training_overrides()) for s in cfg.env.scenarios]
+            check_mixture(mix, cfg.env.num_envs)
+        except (FileNotFoundError, ValueError) as e:
+            raise ConfigError.at("env.scenarios", source, str(e)) from None
+    elif cfg.env.num_envs % sc.vehicles_per_plume:
         raise ConfigError.at(
             "env.num_envs",
             source,

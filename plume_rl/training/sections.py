@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from plume_rl.config import check
+from plume_rl.config import RangeError, check
 
 __all__ = [
     "COLLECTOR_BACKENDS",
@@ -47,6 +47,10 @@ class EnvConfig:
         vehicles_per_plume: Vehicles sharing one plume realisation in the training env only (``num_envs`` must be
             a multiple); one plume simulation then serves several episodes. Evaluations keep the protocol's one
             vehicle per plume.
+        scenarios: Domain randomisation: two or more scenarios (names or YAML paths) that the training env runs
+            side by side, ``num_envs / len(scenarios)`` vehicles each (:class:`~plume_rl.envs.mixture.
+            ScenarioMixtureEnv`; ``overrides`` apply to each). Empty: the recipe's ``scenario`` alone. The
+            demonstrations, validation and final evaluation stay on ``scenario``.
     """
 
     num_envs: int = 16
@@ -55,9 +59,12 @@ class EnvConfig:
     overrides: dict[str, Any] = field(default_factory=dict)
     train_reward: dict[str, float] = field(default_factory=dict)
     vehicles_per_plume: int = 1
+    scenarios: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         check("num_envs", self.num_envs, gt=0)
+        if len(self.scenarios) == 1:
+            raise RangeError(f"scenarios: give two or more (or none), got {list(self.scenarios)}", "scenarios")
         check("vehicles_per_plume", self.vehicles_per_plume, gt=0)
         if self.num_envs % self.vehicles_per_plume:
             raise ValueError(
@@ -71,6 +78,10 @@ class EnvConfig:
                 raise ValueError(f"train_reward.{key}: unknown reward; one of {list(known)}")
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
                 raise ValueError(f"train_reward.{key} must be a finite number, got {value!r}")
+
+    def training_scenario(self, scenario: str) -> str | tuple[str, ...]:
+        """What the training env runs: :attr:`scenarios` if given, else ``scenario``."""
+        return tuple(self.scenarios) if self.scenarios else scenario
 
     def training_overrides(self) -> dict[str, Any]:
         """The scenario overrides of the training env: :attr:`overrides` with :attr:`train_reward` merged in."""

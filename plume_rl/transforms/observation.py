@@ -237,7 +237,11 @@ def standard_transforms(
         CatTensors(in_keys=[k for k, _ in OBSERVATION_FEATURES], out_key="observation", del_keys=False, sort=False),
     ]
     if normalize:
-        scale = feature_scales(sc.flow.speed, sc.lost_after, device=env.device)
+        rows = getattr(env, "row_scenarios", None)  # a scenario mixture: each row is scaled by its own scenario
+        if rows is None:
+            scale = feature_scales(sc.flow.speed, sc.lost_after, device=env.device)
+        else:
+            scale = torch.stack([feature_scales(r.flow.speed, r.lost_after, device=env.device) for r in rows])
         transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=1.0 / scale, in_keys=["observation"]))
     if history:
         transforms.append(ObservationActionHistory(history))
