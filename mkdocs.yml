@@ -63,6 +63,7 @@ nav:
       - 8. Bring your own plume data: tutorials/bring-your-own-plume.md
       - 9. Sweep seeds and values on Ray: tutorials/sweep-on-ray.md
       - 10. Gymnasium, Stable-Baselines3 and CleanRL: tutorials/gymnasium-and-sb3.md
+      - 11. Measure a plume: tutorials/plume-statistics.md
   - Guides:
       - Command line: cli.md
       - Training: training.md
@@ -72,6 +73,7 @@ nav:
       - Classical baselines: baselines.md
       - Demonstrations: demonstrations.md
       - Recorded plumes: recorded-plumes.md
+      - Plume statistics: plume-statistics.md
       - Visualisation: visualisation.md
   - Figures of merit: figures-of-merit.md
   - API reference:

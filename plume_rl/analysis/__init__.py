@@ -11,7 +11,7 @@ defines each statistic.
 """
 
 from plume_rl.analysis.measure import PlumeStatistics, measure, measure_files, measure_scenario
-from plume_rl.analysis.report import plot_statistics, to_markdown, write_report
+from plume_rl.analysis.report import plot_statistics, to_markdown, write_files, write_report
 from plume_rl.analysis.sampling import MeanFlowFrame
 from plume_rl.analysis.statistics import CrossSection, PathDetections, cross_section, path_detections, runs
 
@@ -28,5 +28,6 @@ __all__ = [
     "plot_statistics",
     "runs",
     "to_markdown",
+    "write_files",
     "write_report",
 ]

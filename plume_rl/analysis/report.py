@@ -9,9 +9,9 @@ import numpy as np
 
 from plume_rl.analysis.measure import PlumeStatistics
 from plume_rl.analysis.statistics import CrossSection
-from plume_rl.files import atomic_write_text
+from plume_rl.files import atomic_directory, atomic_write_text
 
-__all__ = ["PLOTS", "plot_statistics", "to_markdown", "write_report"]
+__all__ = ["PLOTS", "plot_statistics", "to_markdown", "write_files", "write_report"]
 
 #: The PNG files :func:`plot_statistics` writes.
 PLOTS = ("profiles.png", "downstream.png", "pdf.png")
@@ -132,9 +132,17 @@ def plot_statistics(stats: PlumeStatistics, folder: str | os.PathLike) -> list[P
 
 
 def write_report(stats: PlumeStatistics, folder: str | os.PathLike) -> Path:
-    """Writes ``stats.md`` and the plots into a new or empty ``folder``; refuses to overwrite; returns the report."""
-    folder = Path(folder)
-    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
-        raise FileExistsError(f"'{folder}' exists and is not an empty folder: give a new --out")
+    """Writes ``stats.md`` and the plots into a new (or empty) ``folder``, all at once; returns the report's path.
+
+    Raises:
+        FileExistsError: If ``folder`` exists and is not an empty folder (nothing is overwritten).
+    """
+    with atomic_directory(folder, allow_empty=True) as tmp:
+        write_files(stats, tmp)
+    return Path(folder) / "stats.md"
+
+
+def write_files(stats: PlumeStatistics, folder: str | os.PathLike) -> Path:
+    """Writes ``stats.md`` and :data:`PLOTS` into the existing ``folder`` (see :func:`write_report`)."""
     plot_statistics(stats, folder)
-    return atomic_write_text(folder / "stats.md", to_markdown(stats), overwrite=False)
+    return atomic_write_text(Path(folder) / "stats.md", to_markdown(stats), overwrite=False)

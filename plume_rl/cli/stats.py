@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from plume_rl.cli.options import overrides, positive_int
+from plume_rl.files import atomic_directory
+
+if TYPE_CHECKING:
+    from plume_rl.analysis import PlumeStatistics
 
 __all__ = ["add_stats"]
 
@@ -18,7 +24,21 @@ def _positive_float(text: str) -> float:
 
 
 def _stats(args: argparse.Namespace) -> int:
-    from plume_rl.analysis import measure_files, measure_scenario, to_markdown, write_report
+    from plume_rl.analysis import to_markdown, write_files
+
+    with contextlib.ExitStack() as stack:  # --out: refused before any measuring if taken; filled all at once
+        out = None if args.out is None else stack.enter_context(atomic_directory(args.out, allow_empty=True))
+        stats = _measure(args)
+        print(to_markdown(stats))
+        if out is not None:
+            write_files(stats, out)
+    if args.out is not None:
+        print(f"wrote {Path(args.out) / 'stats.md'} and its plots")
+    return 0
+
+
+def _measure(args: argparse.Namespace) -> PlumeStatistics:
+    from plume_rl.analysis import measure_files, measure_scenario
 
     targets = [Path(t) for t in args.target]
     files = [t for t in targets if t.suffix == ".npz"]
@@ -52,13 +72,7 @@ def _stats(args: argparse.Namespace) -> int:
             downstream=args.downstream,
             **extra,
         )
-    if args.out is not None:
-        path = write_report(stats, args.out)
-        print(to_markdown(stats))
-        print(f"wrote {path} and its plots")
-    else:
-        print(to_markdown(stats))
-    return 0
+    return stats
 
 
 def add_stats(sub: argparse._SubParsersAction) -> None:
