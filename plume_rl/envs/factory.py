@@ -74,7 +74,11 @@ def make_env(
         from plume_rl.envs.mixture import ScenarioMixtureEnv
 
         env: EnvBase = ScenarioMixtureEnv(
-            [load_scenario(s, **overrides) for s in scenario], num_envs, device=device, seed=seed
+            [load_scenario(s, **overrides) for s in scenario],
+            num_envs,
+            device=device,
+            seed=seed,
+            spare_plumes=spare_plumes,
         )
         if transforms:
             from plume_rl.transforms import standard_transforms

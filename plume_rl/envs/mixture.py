@@ -73,6 +73,7 @@ class ScenarioMixtureEnv(EnvBase):
         num_envs: Vehicles ``B``: a multiple of ``S``, each block a multiple of its ``vehicles_per_plume``.
         device: Torch device.
         seed: Seed; block ``i`` is seeded from it and ``i``. ``None`` seeds every block from the OS.
+        spare_plumes: Spare plumes of each block (see :class:`PlumeTracingEnv`).
 
     Raises:
         ValueError: On fewer than two scenarios, a shared key that differs (named, with both values), or a
@@ -86,6 +87,7 @@ class ScenarioMixtureEnv(EnvBase):
         *,
         device: torch.device | str = "cpu",
         seed: int | None = None,
+        spare_plumes: int | None = None,
     ) -> None:
         scenarios = list(scenarios)
         per = check_mixture(scenarios, num_envs)
@@ -95,12 +97,15 @@ class ScenarioMixtureEnv(EnvBase):
         self.scenario = first
         self.blocks = [
             PlumeTracingEnv(
-                sc, num_plumes=per // sc.vehicles_per_plume, vehicles_per_plume=sc.vehicles_per_plume, device=device
+                sc,
+                num_plumes=per // sc.vehicles_per_plume,
+                vehicles_per_plume=sc.vehicles_per_plume,
+                device=device,
+                spare_plumes=spare_plumes,
             )
             for sc in scenarios
         ]
         self._per = per
-        self.rng = torch.Generator(device=self.device)
         self._set_seed(seed)
         specs = plume_tracing_specs(num_envs, self.device)
         self.observation_spec, self.state_spec = specs["observation"], specs["state"]
