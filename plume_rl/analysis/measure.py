@@ -22,8 +22,9 @@ from plume_rl.physics import Recording, load_recording
 
 __all__ = ["PlumeStatistics", "measure", "measure_files", "measure_scenario"]
 
-#: Crosswind half-length (m) and spacing of the lines across the mean flow, in grid spacings.
+#: Crosswind half-length of the lines across the mean flow (m).
 LINE_HALF_LENGTH = 40.0
+#: Spacing of the samples along those lines, in grid spacings.
 LINE_SPACING = 0.5
 
 

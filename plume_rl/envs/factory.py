@@ -70,33 +70,20 @@ def make_env(
     Raises:
         ValueError: If ``num_envs`` is not a positive multiple of ``vehicles_per_plume``, or the scenario is invalid.
     """
+    env: EnvBase
     if isinstance(scenario, list | tuple):  # domain randomisation: one block of vehicles per scenario
         from plume_rl.envs.mixture import ScenarioMixtureEnv
 
-        env: EnvBase = ScenarioMixtureEnv(
-            [load_scenario(s, **overrides) for s in scenario],
-            num_envs,
-            device=device,
-            seed=seed,
-            spare_plumes=spare_plumes,
+        scenarios = [load_scenario(s, **overrides) for s in scenario]
+        env = ScenarioMixtureEnv(scenarios, num_envs, device=device, seed=seed, spare_plumes=spare_plumes)
+    else:
+        sc = load_scenario(scenario, **overrides)
+        k = sc.vehicles_per_plume
+        if num_envs < 1 or num_envs % k:
+            raise ValueError(f"num_envs={num_envs} must be a positive multiple of vehicles_per_plume={k}")
+        env = PlumeTracingEnv(
+            sc, num_plumes=num_envs // k, vehicles_per_plume=k, device=device, seed=seed, spare_plumes=spare_plumes
         )
-        if transforms:
-            from plume_rl.transforms import standard_transforms
-
-            return standard_transforms(env)
-        return env
-    sc = load_scenario(scenario, **overrides)
-    k = sc.vehicles_per_plume
-    if num_envs < 1 or num_envs % k:
-        raise ValueError(f"num_envs={num_envs} must be a positive multiple of vehicles_per_plume={k}")
-    env = PlumeTracingEnv(
-        sc,
-        num_plumes=num_envs // k,
-        vehicles_per_plume=k,
-        device=device,
-        seed=seed,
-        spare_plumes=spare_plumes,
-    )
     if transforms:
         from plume_rl.transforms import standard_transforms
 
