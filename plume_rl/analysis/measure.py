@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from plume_rl.analysis.sampling import MeanFlowFrame, across_line, along_path
+from plume_rl.analysis.sampling import MeanFlowFrame, across_line, along_path, on_grid
 from plume_rl.analysis.statistics import CrossSection, PathDetections, cross_section, path_detections
 from plume_rl.physics import Recording, load_recording
 
@@ -113,7 +113,7 @@ def measure(
     def section(d: float) -> CrossSection:
         # only the offsets on every recording's grid are read (the statistics would leave the others out)
         on = np.logical_and.reduce(
-            [_on_grid(r, f.to_world(np.full_like(y, d), y)) for r, f in zip(recordings, frames, strict=True)]
+            [on_grid(r, f.to_world(np.full_like(y, d), y)) for r, f in zip(recordings, frames, strict=True)]
         )
         lines = [across_line(r, f, d, y[on]) for r, f in zip(recordings, frames, strict=True)]
         return cross_section(lines, y[on], threshold, dt)
@@ -145,12 +145,6 @@ def measure(
         start_crosswind=(float(start_crosswind[0]), float(start_crosswind[1])),
         paths=path_detections(series, threshold, dt),
     )
-
-
-def _on_grid(rec: Recording, points: np.ndarray) -> np.ndarray:
-    r = rec.region
-    x, y = points[..., 0], points[..., 1]
-    return (x >= r.x_min) & (x <= r.x_max) & (y >= r.y_min) & (y <= r.y_max)
 
 
 def measure_scenario(

@@ -14,7 +14,7 @@ import numpy as np
 
 from plume_rl.physics import Recording
 
-__all__ = ["MeanFlowFrame", "along_path", "across_line", "sample"]
+__all__ = ["MeanFlowFrame", "along_path", "across_line", "on_grid", "sample"]
 
 
 @dataclass(frozen=True)
@@ -67,9 +67,8 @@ def sample(rec: Recording, frames: np.ndarray, points: np.ndarray) -> np.ndarray
     _, ny, nx = rec.c.shape
     frames = np.asarray(frames, dtype=np.int64)
     points = np.broadcast_to(np.asarray(points, float), frames.shape + (2,))
-    fx = (points[..., 0] - rec.origin[0]) / rec.spacing[0]
-    fy = (points[..., 1] - rec.origin[1]) / rec.spacing[1]
-    inside = (fx >= 0) & (fx <= nx - 1) & (fy >= 0) & (fy <= ny - 1)
+    fx, fy = _grid_coordinates(rec, points)
+    inside = on_grid(rec, points)
     i0 = np.clip(np.floor(fx), 0, nx - 2).astype(np.int64)
     j0 = np.clip(np.floor(fy), 0, ny - 2).astype(np.int64)
     wx, wy = np.clip(fx - i0, 0.0, 1.0), np.clip(fy - j0, 0.0, 1.0)
@@ -81,6 +80,18 @@ def sample(rec: Recording, frames: np.ndarray, points: np.ndarray) -> np.ndarray
         + c[frames, j0 + 1, i0 + 1] * wx * wy
     )
     return np.where(inside, out, np.nan)
+
+
+def on_grid(rec: Recording, points: np.ndarray) -> np.ndarray:
+    """Whether world points ``(..., 2)`` (m) lie on the recording's grid (where :func:`sample` reads a number)."""
+    _, ny, nx = rec.u.shape
+    fx, fy = _grid_coordinates(rec, points)
+    return (fx >= 0) & (fx <= nx - 1) & (fy >= 0) & (fy <= ny - 1)
+
+
+def _grid_coordinates(rec: Recording, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fractional node indices ``(i, j)`` of world points ``(..., 2)``."""
+    return (points[..., 0] - rec.origin[0]) / rec.spacing[0], (points[..., 1] - rec.origin[1]) / rec.spacing[1]
 
 
 def across_line(rec: Recording, frame: MeanFlowFrame, downstream: float, crosswind: np.ndarray) -> np.ndarray:

@@ -7,20 +7,13 @@ import contextlib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from plume_rl.cli.options import overrides, positive_int
+from plume_rl.cli.options import overrides, positive_float, positive_int
 from plume_rl.files import atomic_directory
 
 if TYPE_CHECKING:
     from plume_rl.analysis import PlumeStatistics
 
 __all__ = ["add_stats"]
-
-
-def _positive_float(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
 
 
 def _stats(args: argparse.Namespace) -> int:
@@ -92,7 +85,7 @@ def add_stats(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--threshold", type=float, default=None, help="detection threshold (default: the scenario's)")
     st.add_argument(
         "--downstream",
-        type=_positive_float,
+        type=positive_float,
         nargs="+",
         default=[10.0, 20.0, 30.0],
         metavar="M",
@@ -100,7 +93,7 @@ def add_stats(sub: argparse._SubParsersAction) -> None:
     )
     st.add_argument(
         "--speed",
-        type=_positive_float,
+        type=positive_float,
         default=None,
         help="path sensors' speed, m/s (default: the scenario's vehicle speed; 1 for recordings)",
     )
