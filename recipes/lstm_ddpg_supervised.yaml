@@ -13,7 +13,8 @@
 # - the actor waits optim.actor_delay_frames while the critic learns the clone's own values;
 # - model.frame: upflow: the actor's output is the heading relative to the measured upflow direction;
 # - learning rates 10x the paper's (1e-4 / 1e-3);
-# - the final policy is the best of the intermediate evaluations, run on validation episodes (eval.keep_best).
+# - the final policy is the best of the intermediate evaluations, run on validation episodes (eval.keep_best), and
+#   of its 4 best candidates the one that scores best again on 1,000 other validation episodes (eval.finalists).
 name: lstm_ddpg_supervised
 algorithm: lstm_ddpg
 description: "LSTM-based DPG with expert supervision (the paper's best column), TD3+BC learner, frame budget"
@@ -71,3 +72,5 @@ eval:
   every_frames: 50000
   interim_episodes: 200
   keep_best: true
+  finalists: 4               # the 4 best candidates by validation are scored again on 1,000 episodes of seed 2
+  finalist_episodes: 1000

@@ -28,6 +28,7 @@ from plume_rl.training.blocks import (
     ddpg_networks,
     expert_data,
     exploration_module,
+    final_actors,
     save_and_evaluate,
     seed_everything,
     set_aside_finals,
@@ -168,6 +169,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     counters.update(clone_success=-1.0, wall_s=0.0, pretrain_frames=0)
     keeper = BestByValidation(  # validation episodes: the final test episodes stay unseen
         actor,
+        finalists=cfg.eval.finalists,
         history=cfg.env.history,
         window=cfg.env.window,
         scenario=cfg.scenario,
@@ -234,8 +236,11 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             g["lr"] = o.lr_critic
         learner.sync_targets()
         counters["pretrained"] = 1
-        if cfg.eval.interim_episodes and cfg.eval.every_frames:  # the clone alone: a keep_best candidate too
+        if validate_rounds:  # the clone is the best round, already a keep_best candidate
+            counters["clone_success"] = keeper.best_success
+        elif cfg.eval.interim_episodes and cfg.eval.every_frames:  # the clone alone: a keep_best candidate too
             counters["clone_success"] = keeper(actor)
+        if counters["clone_success"] >= 0:
             logger.log({"pretrain/success_rate": counters["clone_success"]}, step=0)
     if expert is not None and expert_rb is None:
         refresh_expert()  # on resume
@@ -313,11 +318,15 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     checkpoint()
     logger.log({"time/elapsed_s": counters["wall_s"]}, step=counters["frames"])
 
-    # ---- Final: the policy file (the last actor, or the best by validation), the evaluation protocol, the curve
-    keep_best = cfg.eval.keep_best and keeper.best_success is not None
-    finals = {"policy.pt": keeper.best if keep_best else actor}
-    if keep_best:
-        finals["policy-last.pt"] = actor
+    # ---- Final: the policy file (the last actor, or the best by validation: the best finalist on episodes of its
+    # own), the evaluation protocol, the curve
+    finals, selection = final_actors(
+        keeper,
+        actor,
+        keep_best=cfg.eval.keep_best,
+        finalist_episodes=cfg.eval.finalist_episodes,
+        finalist_seed=cfg.eval.finalist_seed,
+    )
     meta = {"recipe": cfg.name, "seed": seed, "frames": counters["frames"], "episodes": counters["episodes"]}
     report = save_and_evaluate(
         run_dir,
@@ -327,11 +336,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         history=cfg.env.history,
         window=cfg.env.window,
         metadata={
-            "policy.pt": {
-                **meta,
-                "selected": "best validation" if keep_best else "last",
-                "validation_success_rate": keeper.best_success if keep_best else None,
-            },
+            "policy.pt": {**meta, **selection},
             "policy-last.pt": {**meta, "selected": "last"},
         },
         scenario=cfg.scenario,
@@ -358,5 +363,6 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             "pretrain_frames": counters["pretrain_frames"],
             "clone_validation_success": counters["clone_success"] if counters["clone_success"] >= 0 else None,
             "best_validation_success": keeper.best_success,
+            **({"finalists": selection["finalists"]} if "finalists" in selection else {}),
         },
     }

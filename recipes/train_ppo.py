@@ -33,6 +33,7 @@ from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_epis
 from plume_rl.training.blocks import (
     BestByValidation,
     expert_data,
+    final_actors,
     save_and_evaluate,
     seed_everything,
     set_aside_finals,
@@ -146,6 +147,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     logger = MetricLogger(run_dir, tensorboard=False)
     keeper = BestByValidation(  # validation episodes: the final test episodes stay unseen
         actor,
+        finalists=cfg.eval.finalists,
         history=cfg.env.history,
         window=cfg.env.window,
         scenario=cfg.scenario,
@@ -290,11 +292,14 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     collector.shutdown()
     pbar.close()
 
-    # ---- final policy (the last actor, or the best by validation), evaluation, learning curve -------------------
-    keep_best = cfg.eval.keep_best and keeper.best_success is not None
-    finals = {"policy.pt": keeper.best if keep_best else actor}
-    if keep_best:
-        finals["policy-last.pt"] = actor
+    # ---- final policy (the last actor, or the best by validation / the best finalist), evaluation, curve ---------
+    finals, selection = final_actors(
+        keeper,
+        actor,
+        keep_best=cfg.eval.keep_best,
+        finalist_episodes=cfg.eval.finalist_episodes,
+        finalist_seed=cfg.eval.finalist_seed,
+    )
     meta = {"recipe": cfg.name, "algorithm": cfg.algorithm, "seed": seed, "frames": frames, "episodes": episodes}
     report = save_and_evaluate(
         run_dir,
@@ -304,7 +309,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         history=cfg.env.history,
         window=cfg.env.window,
         metadata={
-            "policy.pt": {**meta, "selected": "best validation" if keep_best else "last", "updates": updates},
+            "policy.pt": {**meta, **selection, "updates": updates},
             "policy-last.pt": {**meta, "selected": "last", "updates": updates},
         },
         scenario=cfg.scenario,
@@ -332,5 +337,6 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             "frames_per_s": (frames - frames_at_start) / loop_s if loop_s > 0 and frames > frames_at_start else None,
             "stopped_by": stopped_by,
             "best_validation_success": keeper.best_success,
+            **({"finalists": selection["finalists"]} if "finalists" in selection else {}),
         },
     }

@@ -80,7 +80,7 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
     validated = []  # the weights of every actor validated, scored by the order of the calls
 
     def scoring(actor, **_):
-        validated.append(torch.cat([p.detach().flatten() for p in actor.parameters()]))
+        validated.append(torch.cat([v.detach().flatten() for v in actor.state_dict().values()]))
         return [0.75, 0.25][len(validated) - 1] if len(validated) <= 2 else 0.5
 
     monkeypatch.setattr(plume_rl.training.blocks, "validation_success", scoring)
@@ -105,9 +105,15 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
     labels, actions = stored[EXPERT_ACTION_KEY].squeeze(-1), stored["action"].squeeze(-1)
     assert len(stored) == 64 + 256 and labels.abs().max() <= torch.pi
     assert (circular_distance(labels, actions) > 1e-3).any()
-    # plain BC (round 0, scored 0.75 here) and the DAgger round (0.25) were validated; RL starts from round 0's clone
+    # plain BC (round 0, scored 0.75 here) and the DAgger round (0.25) were validated, and only they, before the two
+    # finalists (both rounds) were scored again at the end: the clone RL starts from is round 0's (the actor waits
+    # optim.actor_delay_frames, so the last actor still has its weights)
     assert _metric(run_dir, "pretrain/dagger_success_rate") == [0.75, 0.25]
-    assert not torch.equal(validated[0], validated[1]) and torch.equal(validated[2], validated[0])
+    assert _metric(run_dir, "pretrain/success_rate") == [0.75] and len(validated) == 4
+    assert not torch.equal(validated[0], validated[1])
+    assert torch.equal(validated[2], validated[0]) and torch.equal(validated[3], validated[1])
+    last = torch.load(run_dir / "policy-last.pt", weights_only=False)["state_dict"]
+    assert torch.equal(torch.cat([v.flatten() for v in last.values()]), validated[0])
     # behaviour cloning lowered the BC loss
     rows = [line.split(",") for line in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
     bc = [float(v) for _, k, v in rows if k == "pretrain/loss_bc"]
@@ -134,16 +140,27 @@ def test_upflow_frame_bc_term_actor_delay_and_keep_best(tmp_path):
     over.append("pretrain.only_successful=false")
     over += ["model.frame=upflow", "pretrain.bc_weight=1.0", "pretrain.expert_frames=10000"]
     over += ["optim.actor_delay_frames=128", "eval.every_frames=64", "eval.interim_episodes=8", "eval.keep_best=true"]
-    run_dir, _ = train("lstm_ddpg_supervised", over, root=tmp_path)
+    over += ["eval.finalists=2", "eval.finalist_episodes=6"]
+    run_dir, summary = train("lstm_ddpg_supervised", over, root=tmp_path)
     _outputs_ok(run_dir)
     # the actor (and its BC term) only learns after the first 128 frames: 2 of the 4 batches
     assert len(_metric(run_dir, "train/loss_actor")) == len(_metric(run_dir, "train/loss_bc")) == 2
     assert len(_metric(run_dir, "train/loss_value")) == 4
-    # policy.pt is the actor of the best validation evaluation; the last one is kept beside it
+    # policy.pt is the best of the two best actors by validation, scored again on 6 episodes of their own; the last
+    # actor is kept beside it
     validation = _metric(run_dir, "eval/validation_success_rate")
     assert len(validation) == 4
     best = torch.load(run_dir / "policy.pt", weights_only=False)["metadata"]
-    assert best["selected"] == "best validation" and best["validation_success_rate"] == max(validation)
+    finalists = best["finalists"]
+    assert best["selected"] == "best finalist" and len(finalists) == 2 and summary["training"]["finalists"] == finalists
+    assert (
+        sorted(f["validation"] for f in finalists)
+        == sorted(validation + [_metric(run_dir, "pretrain/success_rate")[0]])[-2:]
+    )
+    chosen = max(finalists, key=lambda f: (f["finalist"], f["validation"]))
+    assert best["validation_success_rate"] == chosen["validation"] and all(
+        round(f["finalist"] * 6, 6) % 1 == 0 for f in finalists
+    )
     assert torch.load(run_dir / "policy-last.pt", weights_only=False)["metadata"]["selected"] == "last"
 
 

@@ -43,6 +43,7 @@ from plume_rl.transforms import standard_transforms
 __all__ = [
     "BestByValidation",
     "ddpg_networks",
+    "final_actors",
     "set_aside_finals",
     "stored_keys",
     "validation_success",
@@ -275,34 +276,109 @@ def validation_success(
 
 
 class BestByValidation(torch.nn.Module):
-    """Scores an actor on validation episodes and keeps a copy of the best one so far (``eval.keep_best``).
+    """Scores actors on validation episodes and keeps copies of the best ones so far (``eval.keep_best``).
 
-    Ties go to the later actor. It is a module: its ``state_dict`` (the best actor and its score) goes into the
-    checkpoint. The keyword arguments are those of :func:`validation_success`.
+    It keeps the ``finalists`` best actors by validation success (ties go to the later actor, which displaces the
+    earliest of the tied ones). :meth:`final_choice` scores them again on fresh episodes and makes the best of those
+    :attr:`best`: with every good candidate at 98.5-99 % on 200 episodes (about one point of binomial noise), the
+    first validation alone cannot tell them apart. It is a module: its ``state_dict`` (the kept actors and their
+    scores) goes into the checkpoint. The keyword arguments are those of :func:`validation_success`.
 
-    Attributes:
-        best: The best actor so far (a copy, never trained).
+    Args:
+        actor: The actor being trained (copied, never trained here).
+        finalists: Actors kept (``>= 1``).
+        **validation: The validation episodes, as :func:`validation_success` takes them.
     """
 
-    def __init__(self, actor: torch.nn.Module, **validation: Any) -> None:
+    def __init__(self, actor: torch.nn.Module, *, finalists: int = 1, **validation: Any) -> None:
         super().__init__()
-        self.best = copy.deepcopy(actor).requires_grad_(False)
-        self.register_buffer("score", torch.tensor(-1.0))
+        if finalists < 1:
+            raise ValueError(f"finalists must be >= 1, got {finalists}")
+        self.kept = torch.nn.ModuleList(copy.deepcopy(actor).requires_grad_(False) for _ in range(finalists))
+        self.register_buffer("scores", torch.full((finalists,), -1.0, dtype=torch.float64))
+        self.register_buffer("order", torch.full((finalists,), -1, dtype=torch.int64))  # arrival; -1: empty slot
+        self.register_buffer("chosen", torch.tensor(-1))  # set by final_choice
         self._validation = validation
+
+    def _best_index(self) -> int:
+        """The kept slot with the best validation score (ties: the later arrival); a chosen finalist wins."""
+        if int(self.chosen) >= 0:
+            return int(self.chosen)
+        keys = [(float(s), int(o)) for s, o in zip(self.scores, self.order, strict=True)]
+        return max(range(len(keys)), key=keys.__getitem__)
+
+    @property
+    def best(self) -> torch.nn.Module:
+        """The best actor so far (a copy, never trained)."""
+        return self.kept[self._best_index()]
 
     @property
     def best_success(self) -> float | None:
         """The best validation success so far, ``None`` before the first evaluation."""
-        score = round(float(self.score), 6)  # a float32 buffer: 0.97 reads back as 0.9700000286
+        score = round(float(self.scores[self._best_index()]), 6)
         return score if score >= 0 else None
 
     def forward(self, actor: torch.nn.Module) -> float:
-        """The success rate of ``actor`` on the validation episodes; keeps ``actor`` if it is the best so far."""
+        """The success rate of ``actor`` on the validation episodes; keeps ``actor`` if it is among the best."""
         success = validation_success(actor, **self._validation)
-        if success >= float(self.score):
-            self.score.fill_(success)
-            self.best.load_state_dict(actor.state_dict())
+        keys = [(float(s), int(o)) for s, o in zip(self.scores, self.order, strict=True)]
+        slot = min(range(len(keys)), key=keys.__getitem__)  # an empty slot, else the worst (ties: the earliest)
+        if success >= keys[slot][0]:
+            self.kept[slot].load_state_dict(actor.state_dict())
+            self.scores[slot] = success
+            self.order[slot] = int(self.order.max()) + 1
+            self.chosen.fill_(-1)
         return success
+
+    def final_choice(self, **episodes: Any) -> list[dict[str, float]]:
+        """Scores every kept actor on other episodes and makes the best of them :attr:`best`.
+
+        Ties go to the better first score, then to the later actor.
+
+        Args:
+            **episodes: What differs from the first validation (``episodes``, ``seed``), as
+                :func:`validation_success` takes it.
+
+        Returns:
+            One row per kept actor, in order of arrival: ``validation`` and ``finalist`` success rates.
+        """
+        filled = sorted((int(o), i) for i, o in enumerate(self.order) if int(o) >= 0)
+        rows, keys = [], {}
+        for _, i in filled:
+            second = validation_success(self.kept[i], **{**self._validation, **episodes})
+            rows.append({"validation": round(float(self.scores[i]), 6), "finalist": second})
+            keys[i] = (second, float(self.scores[i]), int(self.order[i]))
+        if keys:
+            self.chosen.fill_(max(keys, key=keys.__getitem__))
+        return rows
+
+
+def final_actors(
+    keeper: BestByValidation,
+    actor: torch.nn.Module,
+    *,
+    keep_best: bool,
+    finalist_episodes: int,
+    finalist_seed: int,
+) -> tuple[dict[str, torch.nn.Module], dict[str, Any]]:
+    """The actors a run saves, ``policy.pt`` first, and how ``policy.pt`` was chosen.
+
+    Without ``keep_best`` (or without any validation) ``policy.pt`` is the last actor. With it, ``policy.pt`` is the
+    keeper's best and the last actor is ``policy-last.pt``; a keeper with several finalists first scores them all on
+    ``finalist_episodes`` episodes of ``finalist_seed`` (:meth:`BestByValidation.final_choice`).
+
+    Returns:
+        ``(finals, selection)``: file name → actor, and ``selected`` / ``validation_success_rate`` /
+        ``finalists`` (one row per kept actor, when there were several) for the policy file's metadata.
+    """
+    if not keep_best or keeper.best_success is None:
+        return {"policy.pt": actor}, {"selected": "last", "validation_success_rate": None}
+    selection: dict[str, Any] = {"selected": "best validation"}
+    if len(keeper.kept) > 1:
+        selection["finalists"] = keeper.final_choice(episodes=finalist_episodes, seed=finalist_seed)
+        selection["selected"] = "best finalist"
+    selection["validation_success_rate"] = keeper.best_success
+    return {"policy.pt": keeper.best, "policy-last.pt": actor}, selection
 
 
 def set_aside_finals(run_dir: Path, frames: int) -> None:

@@ -343,6 +343,11 @@ class EvalConfig:
             test episodes, so that choosing a policy by them does not look at the test.
         keep_best: Save as ``policy.pt`` the actor of the best intermediate evaluation (ties: the later one), not the
             last one; the last actor is saved as ``policy-last.pt``.
+        finalists: With ``keep_best``: keep the best ``finalists`` actors by validation and, after training, score
+            them again on ``finalist_episodes`` episodes of ``finalist_seed``; ``policy.pt`` is the best of them. 1
+            keeps just the best.
+        finalist_episodes: Episodes of that second scoring.
+        finalist_seed: Its evaluation seed: episodes disjoint from the test and from the first validation.
     """
 
     episodes: int = 1000
@@ -352,15 +357,28 @@ class EvalConfig:
     seed: int = 0
     validation_seed: int = 1
     keep_best: bool = False
+    finalists: int = 1
+    finalist_episodes: int = 1000
+    finalist_seed: int = 2
 
     def __post_init__(self) -> None:
         check("episodes", self.episodes, gt=0)
         check("every_frames", self.every_frames, ge=0)
         check("interim_episodes", self.interim_episodes, gt=0)
         check("num_envs", self.num_envs, gt=0)
-        for name in ("seed", "validation_seed"):
+        check("finalists", self.finalists, gt=0)
+        check("finalist_episodes", self.finalist_episodes, gt=0)
+        for name in ("seed", "validation_seed", "finalist_seed"):
             check(name, getattr(self, name), ge=0, lt=1 << 20)
         if self.validation_seed == self.seed:
             raise ValueError(f"validation_seed must differ from seed ({self.seed}): the test episodes stay unseen")
         if self.keep_best and not self.every_frames:
             raise ValueError("keep_best needs intermediate evaluations: set eval.every_frames > 0")
+        if self.finalists > 1:
+            if not self.keep_best:
+                raise ValueError(f"finalists={self.finalists} needs keep_best: true (finalists choose policy.pt)")
+            if self.finalist_seed in (self.seed, self.validation_seed):
+                raise ValueError(
+                    f"finalist_seed ({self.finalist_seed}) must differ from seed ({self.seed}) and validation_seed "
+                    f"({self.validation_seed}): the finalists are scored on episodes of their own"
+                )

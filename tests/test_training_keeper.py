@@ -1,0 +1,130 @@
+"""The keeper of the best actors by validation (``eval.keep_best``, ``eval.finalists``) and its final choice."""
+
+import pytest
+import torch
+
+import plume_rl.training.blocks
+from plume_rl.training.blocks import BestByValidation, final_actors
+from plume_rl.training.recipe import load_recipe
+
+
+def _actor(tag: float) -> torch.nn.Module:
+    """A stand-in actor whose one weight is its tag."""
+    net = torch.nn.Linear(1, 1, bias=False)
+    net.weight.data.fill_(tag)
+    return net
+
+
+def _tag(actor: torch.nn.Module) -> float:
+    return float(actor.weight.detach())
+
+
+@pytest.fixture
+def scores(monkeypatch):
+    """Validation scores by (tag, seed): the first validation on seed 1, the finalists' on seed 2."""
+    table: dict[tuple[float, int], float] = {}
+    calls = []
+
+    def scoring(actor, *, seed, episodes, **_):
+        calls.append((_tag(actor), seed, episodes))
+        return table[(_tag(actor), seed)]
+
+    monkeypatch.setattr(plume_rl.training.blocks, "validation_success", scoring)
+    return table, calls
+
+
+def _keeper(finalists: int) -> BestByValidation:
+    return BestByValidation(_actor(0.0), finalists=finalists, episodes=200, seed=1)
+
+
+def test_one_finalist_keeps_the_best_and_ties_go_to_the_later(scores):
+    table, _ = scores
+    keeper = _keeper(1)
+    assert keeper.best_success is None
+    table.update({(1.0, 1): 0.9, (2.0, 1): 0.95, (3.0, 1): 0.8, (4.0, 1): 0.95})
+    for tag in (1.0, 2.0, 3.0, 4.0):
+        keeper(_actor(tag))
+    assert _tag(keeper.best) == 4.0 and keeper.best_success == 0.95
+
+
+def test_finalists_are_the_best_by_validation_and_the_second_scoring_chooses(scores):
+    table, calls = scores
+    keeper = _keeper(3)
+    first = {1.0: 0.97, 2.0: 0.99, 3.0: 0.95, 4.0: 0.98, 5.0: 0.97}
+    table.update({(t, 1): s for t, s in first.items()})
+    for tag in first:
+        keeper(_actor(tag))
+    # 3.0 (0.95) never got in past three better ones; 1.0 (0.97) was displaced by the later 5.0 (0.97)
+    assert sorted(_tag(a) for a in keeper.kept) == [2.0, 4.0, 5.0]
+    assert _tag(keeper.best) == 2.0 and keeper.best_success == 0.99
+    table.update({(2.0, 2): 0.981, (4.0, 2): 0.993, (5.0, 2): 0.984})
+    rows = keeper.final_choice(episodes=1000, seed=2)
+    # one row per finalist in order of arrival, scored on the other episodes; the best of those wins
+    assert rows == [
+        {"validation": 0.99, "finalist": 0.981},
+        {"validation": 0.98, "finalist": 0.993},
+        {"validation": 0.97, "finalist": 0.984},
+    ]
+    assert calls[-3:] == [(2.0, 2, 1000), (4.0, 2, 1000), (5.0, 2, 1000)]
+    assert _tag(keeper.best) == 4.0 and keeper.best_success == 0.98
+    # the choice survives a checkpoint round trip, and a new arrival reopens it
+    restored = _keeper(3)
+    restored.load_state_dict(keeper.state_dict())
+    assert _tag(restored.best) == 4.0
+    table[(6.0, 1)] = 0.985
+    keeper(_actor(6.0))
+    assert _tag(keeper.best) == 2.0 and sorted(_tag(a) for a in keeper.kept) == [2.0, 4.0, 6.0]
+
+
+def test_final_choice_ties_go_to_the_better_first_score(scores):
+    table, _ = scores
+    keeper = _keeper(2)
+    table.update({(1.0, 1): 0.99, (2.0, 1): 0.98, (1.0, 2): 0.985, (2.0, 2): 0.985})
+    keeper(_actor(1.0))
+    keeper(_actor(2.0))
+    keeper.final_choice(episodes=1000, seed=2)
+    assert _tag(keeper.best) == 1.0
+
+
+def test_final_actors_choose_policy_pt(scores):
+    table, calls = scores
+    last = _actor(9.0)
+    # without keep_best, or before any validation, policy.pt is the last actor
+    finals, selection = final_actors(_keeper(2), last, keep_best=True, finalist_episodes=1000, finalist_seed=2)
+    assert finals == {"policy.pt": last} and selection["selected"] == "last"
+    keeper = _keeper(2)
+    table.update({(1.0, 1): 0.99, (2.0, 1): 0.98, (1.0, 2): 0.97, (2.0, 2): 0.99})
+    keeper(_actor(1.0))
+    keeper(_actor(2.0))
+    finals, selection = final_actors(keeper, last, keep_best=False, finalist_episodes=1000, finalist_seed=2)
+    assert finals == {"policy.pt": last} and len(calls) == 2
+    finals, selection = final_actors(keeper, last, keep_best=True, finalist_episodes=1000, finalist_seed=2)
+    assert _tag(finals["policy.pt"]) == 2.0 and finals["policy-last.pt"] is last
+    assert selection == {
+        "selected": "best finalist",
+        "finalists": [{"validation": 0.99, "finalist": 0.97}, {"validation": 0.98, "finalist": 0.99}],
+        "validation_success_rate": 0.98,
+    }
+    # one finalist: the best by validation, no second scoring
+    one = _keeper(1)
+    one(_actor(1.0))
+    finals, selection = final_actors(one, last, keep_best=True, finalist_episodes=1000, finalist_seed=2)
+    assert _tag(finals["policy.pt"]) == 1.0 and selection == {
+        "selected": "best validation",
+        "validation_success_rate": 0.99,
+    }
+    assert len(calls) == 5
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["eval.finalists=3", "eval.keep_best=false"], "needs keep_best"),
+        (["eval.finalists=3", "eval.finalist_seed=1"], "finalist_seed \\(1\\) must differ"),
+        (["eval.finalists=0"], "finalists"),
+        (["eval.finalist_episodes=0"], "finalist_episodes"),
+    ],
+)
+def test_finalist_settings_are_checked_at_load(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        load_recipe("lstm_ddpg_supervised", overrides)
