@@ -211,3 +211,29 @@ def test_train_cli_and_bad_input(tmp_path, capsys):
     assert main(["train", "nope", "--root", str(tmp_path)]) == 2
     assert main(["train", "--resume", str(tmp_path / "missing")]) == 2
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ddpg"]  # bad input made no run folder
+
+
+def test_fused_plume_loops_run_in_training_only(tmp_path, monkeypatch):
+    import plume_rl.physics.fused as fused
+
+    calls = []
+    real_advance = fused.advance_on_grid_fused
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real_advance(*args, **kwargs)
+
+    monkeypatch.setattr(fused, "advance_on_grid_fused", counting)
+    evaluated = []  # the scenario overrides of every evaluation
+    real_evaluate = plume_rl.training.blocks.evaluate
+
+    def recording(*args, overrides=None, **kwargs):
+        evaluated.append((len(calls), overrides))
+        return real_evaluate(*args, overrides=overrides, **kwargs)
+
+    monkeypatch.setattr(plume_rl.training.blocks, "evaluate", recording)
+    run_dir, _ = train("ddpg", [*TINY, "scenario=paper", "env.history=2", "env.fused=true"], root=tmp_path)
+    _outputs_ok(run_dir)
+    # the training env stepped the fused loops; the final evaluation ran the scenario's own kernels
+    assert evaluated and calls and all(n == len(calls) for n, _ in evaluated)
+    assert all("fused" not in o.get("plume", {}) for _, o in evaluated)

@@ -122,3 +122,14 @@ def test_shared_plumes_are_for_the_training_env_only():
     with pytest.raises(ConfigError, match=r"pretrain.num_envs \(6\) must be a multiple of env.vehicles_per_plume"):
         load_recipe("ppo", ["pretrain.episodes=6", "pretrain.num_envs=6"])
     assert load_recipe("ppo", ["pretrain.episodes=6", "pretrain.num_envs=8"]).pretrain.num_envs == 8
+
+
+def test_fused_plume_loops_are_for_the_training_env_only(monkeypatch):
+    cfg = load_recipe("lstm_ddpg", ["env.fused=true", "env.overrides.plume.spin_up=20"])
+    assert cfg.env.training_overrides() == {"plume": {"spin_up": 20, "fused": True}}
+    assert cfg.env.overrides == {"plume": {"spin_up": 20}}  # validation and the final evaluation
+    import plume_rl.physics.fused
+
+    monkeypatch.setattr(plume_rl.physics.fused, "AVAILABLE", False)
+    with pytest.raises(ConfigError, match=r"'env.fused'.*needs Numba"):
+        load_recipe("lstm_ddpg", ["env.fused=true"])

@@ -51,6 +51,10 @@ class EnvConfig:
             side by side, ``num_envs / len(scenarios)`` vehicles each (:class:`~plume_rl.envs.mixture.
             ScenarioMixtureEnv`; ``overrides`` apply to each). Empty: the recipe's ``scenario`` alone. The
             demonstrations, validation and final evaluation stay on ``scenario``.
+        fused: Run the training env's plume (and the demonstrations' and DAgger rounds') as the fused Numba loops
+            of :mod:`plume_rl.physics.fused` (the ``fast`` extra; on a Farrell flow, the others run as before): the
+            same statistics from another random stream, at ~2x the eager kernels' speed. Validation and the final
+            evaluation keep the scenario's own kernels, so their episodes stay those of the protocol.
     """
 
     num_envs: int = 16
@@ -60,9 +64,15 @@ class EnvConfig:
     train_reward: dict[str, float] = field(default_factory=dict)
     vehicles_per_plume: int = 1
     scenarios: tuple[str, ...] = ()
+    fused: bool = False
 
     def __post_init__(self) -> None:
         check("num_envs", self.num_envs, gt=0)
+        if self.fused:
+            from plume_rl.physics import fused
+
+            if not fused.AVAILABLE:
+                raise RangeError('fused: true needs Numba: pip install "plume-rl[fast]"', "fused")
         if len(self.scenarios) == 1:
             raise RangeError(f"scenarios: give two or more (or none), got {list(self.scenarios)}", "scenarios")
         check("vehicles_per_plume", self.vehicles_per_plume, gt=0)
@@ -90,6 +100,8 @@ class EnvConfig:
             out["vehicles_per_plume"] = self.vehicles_per_plume
         if self.train_reward:
             out["reward"] = {**dict(out.get("reward", {})), **self.train_reward}
+        if self.fused:
+            out["plume"] = {**dict(out.get("plume", {})), "fused": True}
         return out
 
 
