@@ -65,3 +65,29 @@ def test_padded_slices_reshape_and_mask_the_short_episodes():
     assert (ids == ids[:, :1]).all()  # a slice never joins two episodes
     short = ids[:, 0] == 0
     assert (mask[short].sum(1) == 3).all() and mask[~short].all()  # the 3-step episode's slices are padded
+
+
+def test_cached_trajectory_bounds_sample_what_the_uncached_sampler_samples(monkeypatch):
+    # the recipes' slice sampler finds the trajectory bounds once per write (cache_values); its samples must be
+    # those of a sampler that finds them on every call, also once the buffer wraps around and overwrites
+    import torchrl.data.replay_buffers.samplers as samplers
+
+    cached = make_replay_buffer(60, None, slice_len=8, pad=True)
+    real = samplers.SliceSampler
+
+    def uncached(*args, **kwargs):
+        return real(*args, **{**kwargs, "cache_values": False})
+
+    monkeypatch.setattr("plume_rl.training.replay.SliceSampler", uncached)
+    reference = make_replay_buffer(60, None, slice_len=8, pad=True)
+    assert cached._sampler.cache_values and not reference._sampler.cache_values
+    for chunk in ([(0, 5), (1, 12)], [(2, 20)], [(3, 9), (4, 30)]):  # the third write wraps past 60 rows
+        data = _episodes(chunk)
+        cached.extend(data.clone())
+        reference.extend(data.clone())
+        for s in range(4):
+            torch.manual_seed(s)
+            a = cached.sample(32)
+            torch.manual_seed(s)
+            b = reference.sample(32)
+            assert (a == b).all()

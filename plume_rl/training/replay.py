@@ -65,7 +65,10 @@ def make_replay_buffer(
     storage = LazyTensorStorage(capacity, device=device)
     if slice_len is None:
         return TensorDictReplayBuffer(storage=storage, sampler=RandomSampler(), batch_size=batch_size)
-    sampler = SliceSampler(slice_len=slice_len, traj_key=TRAJ_KEY, strict_length=False, pad_output=pad)
+    # cache_values: the trajectory bounds are found once per write, not once per sample (every extend clears them)
+    sampler = SliceSampler(
+        slice_len=slice_len, traj_key=TRAJ_KEY, strict_length=False, pad_output=pad, cache_values=True
+    )
     return TensorDictReplayBuffer(
         storage=storage, sampler=sampler, batch_size=None if batch_size is None else batch_size * slice_len
     )
