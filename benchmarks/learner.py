@@ -14,7 +14,10 @@ uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with
   initial state), one flat sequence split at the slice starts;
 * **collect**: frames/s of the recipe's collector (env + transforms + actor + exploration);
 * **train** (with ``--train-frames``): frames/s of the training loop of ``plume-rl train`` (collection, storage and
-  ``optim.updates_per_batch`` updates per batch), read from the run's summary; no pretraining.
+  ``optim.updates_per_batch`` updates per batch), read from the run's summary; no pretraining. For a supervised
+  recipe a second run gives the loop as the recipe runs it after a token pretraining: expert share in every batch,
+  the BC term, and (with DAgger rounds) the expert labelling every step. Neither counts validation evaluations or
+  checkpoints of the replay buffer, which the recipe's own frames/s (its summary) includes.
 
 Quote medians; the machine has 2 cores and is shared (say when another job ran beside it).
 """
@@ -142,16 +145,23 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> 
 
         over = [
             f"collector.total_frames={train_frames}",
-            "pretrain.episodes=0",
-            "pretrain.demos=null",
             "eval.every_frames=0",
             "eval.keep_best=false",
+            "eval.finalists=1",
             "eval.episodes=100",
             "optim.actor_delay_frames=0",
         ]
+        bare = ["pretrain.episodes=0", "pretrain.demos=null"]
         with tempfile.TemporaryDirectory() as root:
-            _, summary = train(recipe, over, root=root)
+            _, summary = train(recipe, over + bare, root=root)
         out["train_fps"] = summary["training"]["frames_per_s"]
+        if cfg.pretrain.enabled:  # the recipe's own loop: expert share, BC term, DAgger labels; a token pretraining
+            token = ["pretrain.episodes=200", "pretrain.bc_steps=50", "pretrain.critic_steps=20"]
+            if cfg.pretrain.dagger_rounds:
+                token += ["pretrain.dagger_rounds=1", "pretrain.dagger_frames=2048", "pretrain.dagger_bc_steps=20"]
+            with tempfile.TemporaryDirectory() as root:
+                _, summary = train(recipe, over + token, root=root)
+            out["recipe_fps"] = summary["training"]["frames_per_s"]
     return out
 
 
@@ -173,6 +183,8 @@ def main() -> None:
         line += f"  sample {r['sample_ms']:5.1f} ms  collect {r['collect_fps']:7.0f} frames/s"
         if "train_fps" in r:
             line += f"  train {r['train_fps']:6.0f} frames/s"
+        if "recipe_fps" in r:
+            line += f" (with the expert share, BC term and labels: {r['recipe_fps']:6.0f})"
         print(line, flush=True)
 
 
