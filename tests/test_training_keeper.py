@@ -128,3 +128,18 @@ def test_final_actors_choose_policy_pt(scores):
 def test_finalist_settings_are_checked_at_load(overrides, message):
     with pytest.raises(ValueError, match=message):
         load_recipe("lstm_ddpg_supervised", overrides)
+
+
+def test_a_checkpoint_of_the_single_best_keeper_still_loads(scores):
+    # before finalists the keeper's state was the best actor (``best.*``) and its score: --resume reads it into slot 0
+    old = {"best.weight": torch.tensor([[7.0]]), "score": torch.tensor(0.93)}
+    keeper = _keeper(3)
+    keeper.load_state_dict(old)
+    assert _tag(keeper.best) == 7.0 and keeper.best_success == 0.93
+    table, _ = scores
+    table[(8.0, 1)] = 0.9
+    keeper(_actor(8.0))  # a worse newcomer fills an empty slot, the old best stays best
+    assert _tag(keeper.best) == 7.0 and sorted(_tag(a) for a in keeper.kept) == [0.0, 7.0, 8.0]
+    empty = _keeper(1)
+    empty.load_state_dict({"best.weight": torch.tensor([[1.0]]), "score": torch.tensor(-1.0)})
+    assert empty.best_success is None

@@ -299,6 +299,22 @@ class BestByValidation(torch.nn.Module):
         self.register_buffer("order", torch.full((finalists,), -1, dtype=torch.int64))  # arrival; -1: empty slot
         self.register_buffer("chosen", torch.tensor(-1))  # set by final_choice
         self._validation = validation
+        self._register_load_state_dict_pre_hook(self._from_single_best)
+
+    def _from_single_best(self, state: dict, prefix: str, *_: Any) -> None:
+        """Reads a checkpoint of the keeper before finalists (``best.*``, ``score``) into slot 0 (``--resume``)."""
+        if f"{prefix}score" not in state:
+            return
+        score = float(state.pop(f"{prefix}score"))
+        for key in [k for k in state if k.startswith(f"{prefix}best.")]:
+            state[f"{prefix}kept.0.{key[len(prefix) + 5 :]}"] = state.pop(key)
+        for i in range(1, len(self.kept)):  # the other slots stay empty
+            for name, value in self.kept[i].state_dict().items():
+                state[f"{prefix}kept.{i}.{name}"] = value
+        filled = score >= 0
+        state[f"{prefix}scores"] = torch.full_like(self.scores, -1.0).index_fill_(0, torch.tensor([0]), score)
+        state[f"{prefix}order"] = torch.full_like(self.order, -1).index_fill_(0, torch.tensor([0]), 0 if filled else -1)
+        state[f"{prefix}chosen"] = torch.tensor(-1)
 
     def _best_index(self) -> int:
         """The kept slot with the best validation score (ties: the later arrival); a chosen finalist wins."""
