@@ -119,7 +119,6 @@ def test_final_actors_choose_policy_pt(scores):
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        (["eval.finalists=3", "eval.keep_best=false"], "needs keep_best"),
         (["eval.finalists=3", "eval.finalist_seed=1"], "finalist_seed \\(1\\) must differ"),
         (["eval.finalists=0"], "finalists"),
         (["eval.finalist_episodes=0"], "finalist_episodes"),
@@ -143,3 +142,9 @@ def test_a_checkpoint_of_the_single_best_keeper_still_loads(scores):
     empty = _keeper(1)
     empty.load_state_dict({"best.weight": torch.tensor([[1.0]]), "score": torch.tensor(-1.0)})
     assert empty.best_success is None
+
+
+def test_finalists_without_keep_best_load_and_score_nothing():
+    # the supervised recipe ships 4 finalists; turning keep_best off keeps it loadable (policy.pt: the last actor)
+    cfg = load_recipe("lstm_ddpg_supervised", ["eval.keep_best=false"])
+    assert cfg.eval.finalists == 4 and not cfg.eval.keep_best

@@ -295,9 +295,10 @@ class BestByValidation(torch.nn.Module):
         if finalists < 1:
             raise ValueError(f"finalists must be >= 1, got {finalists}")
         self.kept = torch.nn.ModuleList(copy.deepcopy(actor).requires_grad_(False) for _ in range(finalists))
-        self.register_buffer("scores", torch.full((finalists,), -1.0, dtype=torch.float64))
-        self.register_buffer("order", torch.full((finalists,), -1, dtype=torch.int64))  # arrival; -1: empty slot
-        self.register_buffer("chosen", torch.tensor(-1))  # set by final_choice
+        # bookkeeping on the CPU whatever the actor's device
+        self.register_buffer("scores", torch.full((finalists,), -1.0, dtype=torch.float64, device="cpu"))
+        self.register_buffer("order", torch.full((finalists,), -1, dtype=torch.int64, device="cpu"))  # -1: empty
+        self.register_buffer("chosen", torch.tensor(-1, device="cpu"))  # set by final_choice
         self._validation = validation
         self._register_load_state_dict_pre_hook(self._from_single_best)
 
@@ -311,10 +312,11 @@ class BestByValidation(torch.nn.Module):
         for i in range(1, len(self.kept)):  # the other slots stay empty
             for name, value in self.kept[i].state_dict().items():
                 state[f"{prefix}kept.{i}.{name}"] = value
-        filled = score >= 0
-        state[f"{prefix}scores"] = torch.full_like(self.scores, -1.0).index_fill_(0, torch.tensor([0]), score)
-        state[f"{prefix}order"] = torch.full_like(self.order, -1).index_fill_(0, torch.tensor([0]), 0 if filled else -1)
-        state[f"{prefix}chosen"] = torch.tensor(-1)
+        scores, order = torch.full_like(self.scores, -1.0), torch.full_like(self.order, -1)
+        scores[0], order[0] = score, 0 if score >= 0 else -1
+        state.update(
+            {f"{prefix}scores": scores, f"{prefix}order": order, f"{prefix}chosen": self.chosen.new_tensor(-1)}
+        )
 
     def _best_index(self) -> int:
         """The kept slot with the best validation score (ties: the later arrival); a chosen finalist wins."""
@@ -330,7 +332,7 @@ class BestByValidation(torch.nn.Module):
 
     @property
     def best_success(self) -> float | None:
-        """The best validation success so far, ``None`` before the first evaluation."""
+        """The (first) validation success of :attr:`best`, ``None`` before the first evaluation."""
         score = round(float(self.scores[self._best_index()]), 6)
         return score if score >= 0 else None
 

@@ -357,7 +357,7 @@ class EvalConfig:
             last one; the last actor is saved as ``policy-last.pt``.
         finalists: With ``keep_best``: keep the best ``finalists`` actors by validation and, after training, score
             them again on ``finalist_episodes`` episodes of ``finalist_seed``; ``policy.pt`` is the best of them. 1
-            keeps just the best.
+            keeps just the best. Without ``keep_best`` no finalist is scored: ``policy.pt`` is the last actor.
         finalist_episodes: Episodes of that second scoring.
         finalist_seed: Its evaluation seed: episodes disjoint from the test and from the first validation.
     """
@@ -386,11 +386,8 @@ class EvalConfig:
             raise ValueError(f"validation_seed must differ from seed ({self.seed}): the test episodes stay unseen")
         if self.keep_best and not self.every_frames:
             raise ValueError("keep_best needs intermediate evaluations: set eval.every_frames > 0")
-        if self.finalists > 1:
-            if not self.keep_best:
-                raise ValueError(f"finalists={self.finalists} needs keep_best: true (finalists choose policy.pt)")
-            if self.finalist_seed in (self.seed, self.validation_seed):
-                raise ValueError(
-                    f"finalist_seed ({self.finalist_seed}) must differ from seed ({self.seed}) and validation_seed "
-                    f"({self.validation_seed}): the finalists are scored on episodes of their own"
-                )
+        if self.finalists > 1 and self.finalist_seed in (self.seed, self.validation_seed):
+            raise ValueError(
+                f"finalist_seed ({self.finalist_seed}) must differ from seed ({self.seed}) and validation_seed "
+                f"({self.validation_seed}): the finalists are scored on episodes of their own"
+            )
