@@ -318,11 +318,15 @@ class BestByValidation(torch.nn.Module):
             {f"{prefix}scores": scores, f"{prefix}order": order, f"{prefix}chosen": self.chosen.new_tensor(-1)}
         )
 
+    def _ranking(self) -> list[tuple[float, int]]:
+        """``(validation score, arrival)`` of every slot; an empty slot ranks ``(-1, -1)``, below any actor."""
+        return [(float(s), int(o)) for s, o in zip(self.scores, self.order, strict=True)]
+
     def _best_index(self) -> int:
         """The kept slot with the best validation score (ties: the later arrival); a chosen finalist wins."""
         if int(self.chosen) >= 0:
             return int(self.chosen)
-        keys = [(float(s), int(o)) for s, o in zip(self.scores, self.order, strict=True)]
+        keys = self._ranking()
         return max(range(len(keys)), key=keys.__getitem__)
 
     @property
@@ -339,7 +343,7 @@ class BestByValidation(torch.nn.Module):
     def forward(self, actor: torch.nn.Module) -> float:
         """The success rate of ``actor`` on the validation episodes; keeps ``actor`` if it is among the best."""
         success = validation_success(actor, **self._validation)
-        keys = [(float(s), int(o)) for s, o in zip(self.scores, self.order, strict=True)]
+        keys = self._ranking()
         slot = min(range(len(keys)), key=keys.__getitem__)  # an empty slot, else the worst (ties: the earliest)
         if success >= keys[slot][0]:
             self.kept[slot].load_state_dict(actor.state_dict())
