@@ -1,4 +1,7 @@
 # The paper's DDPG baseline (Table I, column 2): MLP actor and critic on the observation-action history.
+# Deviation from the paper, measured in docs/training.md ("The other recipes"): 256 updates per 1,024 frames (one
+# per 4 frames, where the first version did 16 and oscillated between 95 % and 0 % validation success), on a budget
+# of 150k frames (~10 minutes here with two runs side by side); the final policy is the best of 4 finalists.
 name: ddpg
 algorithm: ddpg
 description: "DDPG, MLP actor/critic on the last 8 (o, a) pairs (paper baseline)"
@@ -15,10 +18,10 @@ optim:
   gamma: 0.95
   tau: 0.005
   batch_size: 256            # transitions
-  updates_per_batch: 16
+  updates_per_batch: 256     # one update per 4 frames; with 16 it oscillated (docs/training.md)
 collector:
   frames_per_batch: 1024
-  total_frames: 300000
+  total_frames: 150528
   init_random_frames: 4096
 replay:
   capacity: 300000
@@ -26,9 +29,10 @@ exploration:
   kind: plume_epsilon
   sigma_init: 0.6
   sigma_end: 0.1
-  annealing_frames: 200000
+  annealing_frames: 100000
 eval:
   episodes: 1000
   every_frames: 25000
   interim_episodes: 200
-  keep_best: true            # DDPG oscillates (95 % -> 0 % -> 95 % validation success): keep the best actor
+  keep_best: true            # keep the best actor by validation ...
+  finalists: 4               # ... of the 4 best, the one that scores best again on 1,000 episodes of seed 2
