@@ -65,6 +65,8 @@ PROFILES: dict[str, dict[str, Any]] = {
             "pretrain.dagger_rounds=1",
             "pretrain.dagger_frames=64",
             "pretrain.dagger_bc_steps=2",
+            "eval.interim_episodes=8",  # the DAgger rounds' validation and the finalists: seconds, not minutes
+            "eval.finalist_episodes=8",
         ],
         "episodes": 8,
     },
