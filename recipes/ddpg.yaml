@@ -1,7 +1,7 @@
 # The paper's DDPG baseline (Table I, column 2): MLP actor and critic on the observation-action history.
 # Deviation from the paper, measured in docs/training.md ("The other recipes"): 256 updates per 1,024 frames (one
-# per 4 frames, where the first version did 16 and oscillated between 95 % and 0 % validation success), on a budget
-# of 150k frames (~10 minutes here with two runs side by side); the final policy is the best of 4 finalists.
+# per 4 frames, where the first version did 16 and oscillated between 95 % and 0 % validation success), on 150k
+# frames (300k before); the final policy is the best of 4 finalists.
 name: ddpg
 algorithm: ddpg
 description: "DDPG, MLP actor/critic on the last 8 (o, a) pairs (paper baseline)"
@@ -21,7 +21,7 @@ optim:
   updates_per_batch: 256     # one update per 4 frames; with 16 it oscillated (docs/training.md)
 collector:
   frames_per_batch: 1024
-  total_frames: 150528
+  total_frames: 150528       # 300k scored higher (docs/training.md) but takes 20 min alone
   init_random_frames: 4096
 replay:
   capacity: 300000
