@@ -1,5 +1,6 @@
 """The TD3 learner, padded episodes, recomputed recurrent states and expert labels, against their references."""
 
+import copy
 import math
 
 import pytest
@@ -50,6 +51,42 @@ def test_td3_learns_a_heading_bandit():
     with torch.no_grad():
         after = torch.cos(actor(test.copy()).get("action") - target).mean()
     assert abs(float(before)) < 0.3 and float(after) > 0.9
+
+
+def _plain_update(learner: TD3Learner, batch: TensorDict) -> None:
+    """The reference for :meth:`TD3Learner.update` (DDPG settings): full backward passes, one lerp per parameter."""
+    mask = torch.ones_like(batch.get(("next", "reward")))
+    loss_value, cur = learner.critic_loss(batch, mask)
+    learner.opt_critic.zero_grad(set_to_none=True)
+    loss_value.backward()
+    torch.nn.utils.clip_grad_norm_(learner.critic.parameters(), learner.max_grad_norm)
+    learner.opt_critic.step()
+    loss_actor, _ = learner.actor_loss(cur, mask, 0.0)
+    learner.opt_actor.zero_grad(set_to_none=True)
+    loss_actor.backward()  # also fills the critic's gradients, which the next critic step discards
+    torch.nn.utils.clip_grad_norm_(learner.actor.parameters(), learner.max_grad_norm)
+    learner.opt_actor.step()
+    with torch.no_grad():
+        for net, target in ((learner.actor, learner.target_actor), (learner.critic, learner.target_critic)):
+            for p, tp in zip(net.parameters(), target.parameters(), strict=True):
+                tp.copy_(tp + learner.tau * (p - tp))
+
+
+def test_update_matches_the_plain_reference_bit_for_bit():
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(3)
+    actor, critic = mlp_actor(OBS, hidden=(32, 32)), q_critic(OBS, head=(32, 32))
+    kwargs = dict(gamma=0.9, tau=0.25, lr_actor=1e-3, lr_critic=1e-3, policy_noise=0.0, actor_every=1)
+    fast, plain = TD3Learner(actor, critic, **kwargs), TD3Learner(copy.deepcopy(actor), copy.deepcopy(critic), **kwargs)
+    for _ in range(5):
+        batch, _ = _bandit_batch(64, g)
+        fast.update(batch.clone())
+        _plain_update(plain, batch.clone())
+    for (name, a), b in zip(fast.state_dict().items(), plain.state_dict().values(), strict=True):
+        if name != "updates":
+            assert torch.equal(a, b), name
+    moved = zip(actor.state_dict().values(), fast.target_actor.state_dict().values(), strict=True)
+    assert any(not torch.equal(a, b) for a, b in moved)  # the targets trail the networks
 
 
 def test_td_target_is_the_clipped_double_q_and_ends_at_termination():

@@ -103,10 +103,10 @@ class TD3Learner(nn.Module):
 
     @torch.no_grad()
     def soft_update(self) -> None:
-        """``θ' ← (1 − τ) θ' + τ θ`` for both target networks."""
-        for net, target in ((self.actor, self.target_actor), (self.critic, self.target_critic)):
-            for p, tp in zip(net.parameters(), target.parameters(), strict=True):
-                tp.lerp_(p, self.tau)
+        """``θ' ← (1 − τ) θ' + τ θ`` for both target networks (one fused ``lerp`` over every parameter)."""
+        nets = [*self.actor.parameters(), *self.critic.parameters()]
+        targets = [*self.target_actor.parameters(), *self.target_critic.parameters()]
+        torch._foreach_lerp_(targets, nets, self.tau)
 
     # ----------------------------------------------------------------------------------------------- pieces
     def _next(self, batch: TensorDictBase) -> TensorDictBase:
@@ -196,8 +196,9 @@ class TD3Learner(nn.Module):
         if update_actor and int(self.updates) % self.actor_every == 0:
             loss_actor, info = self.actor_loss(cur, mask, bc_weight)
             self.opt_actor.zero_grad(set_to_none=True)
-            loss_actor.backward()
-            nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+            actor_params = list(self.actor.parameters())
+            loss_actor.backward(inputs=actor_params)  # not the critic's weight gradients: the actor step needs none
+            nn.utils.clip_grad_norm_(actor_params, self.max_grad_norm)
             self.opt_actor.step()
             result.update(loss_actor=float(loss_actor.detach()), **info)
         self.soft_update()
