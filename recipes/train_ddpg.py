@@ -40,6 +40,7 @@ from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
 from plume_rl.training.replay import (
     TrajectoryIds,
     make_replay_buffer,
+    n_step_transitions,
     recompute_states,
     sample_batch,
 )
@@ -112,6 +113,13 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     n_batch = o.batch_size
     rb = make_replay_buffer(cfg.replay.capacity, None, slice_len=seq, pad=True)
     keys = stored_keys(env, actor, critic) + ([EXPERT_ACTION_KEY] if labeller else [])
+    n_td = cfg.replay.n_steps  # n-step transitions (MLP only: slices stay one-step sequences)
+
+    def transitions(data: TensorDict) -> TensorDict:
+        """A collected batch ``[B, T]`` (or flat episodes ``[N]``) as the flat transitions the buffer stores."""
+        data = data.select(*keys)
+        return (n_step_transitions(data, n_td, o.gamma) if n_td > 1 else data).reshape(-1)
+
     expert = expert_rb = None
     if p.enabled:
         expert = expert_data(
@@ -136,7 +144,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         if cfg.recurrent:
             recompute_states(expert, actor, critic.trunk)
         expert_rb = make_replay_buffer(len(expert), None, slice_len=seq, pad=True)
-        expert_rb.extend(expert)
+        expert_rb.extend(transitions(expert))
 
     def expert_weight(frames_done: int) -> float:
         """1 at the start of training, annealing linearly to ``pretrain.expert_floor`` over ``expert_frames``."""
@@ -212,7 +220,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
                     frames_per_batch=cfg.collector.frames_per_batch,
                     total_frames=p.dagger_frames,
                 ):
-                    rb.extend(ids.assign(data.reshape(-1)).select(*keys))
+                    rb.extend(transitions(ids.assign(data)))
                     counters["pretrain_frames"] += data.numel()
             n_steps = p.bc_steps if r == 0 else p.dagger_bc_steps
             for i in range(n_steps):
@@ -279,8 +287,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         counters["episodes"] += len(rows)
         recent.extend(r["outcome"] == "found" for r in rows)
         logger.log_episodes(rows)
-        data = ids.assign(data.reshape(-1))
-        rb.extend(data.select(*keys))
+        rb.extend(transitions(ids.assign(data)))
         frames = data.numel()
         counters["frames"] += frames
         explore.step(frames)

@@ -11,11 +11,12 @@ import plume_rl.training.collection
 import plume_rl.training.replay
 from plume_rl.cli import main
 from plume_rl.demos import TRAJ_KEY
+from plume_rl.envs import load_scenario
 from plume_rl.evaluation import evaluate, read_training_log
 from plume_rl.runs import Checkpointer
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.training.losses import circular_distance
-from plume_rl.training.replay import make_replay_buffer
+from plume_rl.training.replay import DISCOUNT_KEY, make_replay_buffer
 from plume_rl.training.runner import train
 
 TINY = [
@@ -120,6 +121,28 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
     # the first 4 rows are the 300 BC steps on the demonstrations (logged every 100 and at the last); the DAgger
     # round's 5 steps (2 rows) add the labelled rollouts to the loss
     assert len(bc) == 4 + 2 and bc[3] < bc[0]
+
+
+def test_n_step_transitions_fill_the_replay_buffer(tmp_path, monkeypatch):
+    buffers = []
+
+    def recording(*args, **kwargs):
+        buffers.append(make_replay_buffer(*args, **kwargs))
+        return buffers[-1]
+
+    monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
+    train("ddpg", [*TINY, "env.history=2", "replay.n_steps=3", "optim.gamma=0.5"], root=tmp_path)
+    stored = buffers[0][:]
+    assert len(stored) == 256
+    # every window is 3 steps, but where an episode ends (or the collected batch does) within 2 steps
+    discount = stored[DISCOUNT_KEY].squeeze(-1)
+    assert set(discount.unique().tolist()) <= {0.5, 0.25, 0.125} and (discount == 0.125).float().mean() > 0.8
+    # each transition's next observation is the one at the window's end: without a detection in between, the time
+    # since the last detection (entry 4 of the observation, in units of lost_after) is 3 s on
+    lost_after = load_scenario("steady").lost_after
+    obs, nxt = (stored[k][:, 4] * lost_after for k in ("observation", ("next", "observation")))
+    full = (discount == 0.125) & (nxt > 3.5)
+    assert full.any() and torch.allclose((nxt - obs)[full], torch.full_like(nxt[full], 3.0), atol=1e-4)
 
 
 def _metric(run_dir, key):

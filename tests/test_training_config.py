@@ -106,6 +106,7 @@ def test_recipe_paths_resolve_from_the_recipe_folder(tmp_path):
         ("ddpg", "replay.slice_len=8", "replay.slice_len"),
         ("lstm_ddpg", "env.history=2", "env.history"),
         ("lstm_ddpg", "optim.ppo_epochs=2", "optim.ppo_epochs"),
+        ("lstm_ddpg", "replay.n_steps=3", "replay.n_steps"),
     ],
 )
 def test_a_key_the_algorithm_does_not_use_is_an_error(recipe, override, key):

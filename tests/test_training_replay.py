@@ -4,7 +4,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from plume_rl.training.replay import MASK_KEY, TRAJ_KEY, TrajectoryIds, make_replay_buffer
+from plume_rl.training.replay import (
+    DISCOUNT_KEY,
+    MASK_KEY,
+    TRAJ_KEY,
+    TrajectoryIds,
+    make_replay_buffer,
+    n_step_transitions,
+)
 
 
 def _episodes(ids_and_lengths, key=TRAJ_KEY):
@@ -91,3 +98,67 @@ def test_cached_trajectory_bounds_sample_what_the_uncached_sampler_samples(monke
             torch.manual_seed(s)
             b = reference.sample(32)
             assert (a == b).all()
+
+
+def _reference_n_step(data, n, gamma):
+    """Plain loops over every step of every row: the window, its return, its last step and its discount."""
+    rows, steps = data.shape
+    out = []
+    for b in range(rows):
+        for t in range(steps):
+            ret, m = 0.0, 0
+            for k in range(n):
+                s = t + k
+                if s >= steps or data[TRAJ_KEY][b, s] != data[TRAJ_KEY][b, t]:
+                    break
+                ret += gamma**k * float(data["next", "reward"][b, s])
+                m = k + 1
+                if data["next", "done"][b, s]:
+                    break
+            out.append((ret, t + m - 1, gamma**m))
+    return out
+
+
+def test_n_step_transitions_match_a_plain_reference():
+    g = torch.Generator().manual_seed(0)
+    rows, steps, n, gamma = 3, 17, 4, 0.9
+    done = torch.rand(rows, steps, 1, generator=g) < 0.15
+    terminated = done & (torch.rand(rows, steps, 1, generator=g) < 0.5)  # the rest of the ends are truncations
+    traj = torch.cumsum(done.squeeze(-1).long(), -1).roll(1, -1)  # a new id after each end
+    traj[:, 0] = 0
+    traj[1, 9:] += 100  # row 1: an id change without a done (a split episode) also ends the window
+    traj[2] = 7  # row 2: one id throughout, so only the done flags end its windows
+    obs = torch.randn(rows, steps, 2, generator=g)
+    data = TensorDict(
+        {
+            "obs": obs,
+            TRAJ_KEY: traj,
+            "next": {
+                "obs": torch.randn(rows, steps, 2, generator=g),
+                "reward": torch.randn(rows, steps, 1, generator=g),
+                "done": done,
+                "terminated": terminated,
+            },
+        },
+        batch_size=[rows, steps],
+    )
+    out = n_step_transitions(data, n, gamma)
+    ref = _reference_n_step(data, n, gamma)
+    assert out.batch_size == data.batch_size
+    for i, (ret, last, disc) in enumerate(ref):
+        b, t = divmod(i, steps)
+        assert float(out["next", "reward"][b, t]) == pytest.approx(ret, abs=1e-5)
+        assert float(out[DISCOUNT_KEY][b, t]) == pytest.approx(disc)
+        assert torch.equal(out["next", "obs"][b, t], data["next", "obs"][b, last])
+        assert bool(out["next", "terminated"][b, t]) == bool(data["next", "terminated"][b, last])
+    assert torch.equal(out["obs"], obs)  # the step's own entries stay
+    # n = 1 is the one-step transition with discount gamma
+    one = n_step_transitions(data, 1, gamma)
+    assert torch.equal(one["next", "reward"], data["next", "reward"])
+    assert torch.equal(one["next", "obs"], data["next", "obs"])
+    assert torch.allclose(one[DISCOUNT_KEY], torch.full((rows, steps, 1), gamma))
+    # flat episodes [N] (the demonstrations) are one row
+    flat = n_step_transitions(data[0], n, gamma)
+    torch.testing.assert_close(flat["next", "reward"], out["next", "reward"][0])
+    with pytest.raises(ValueError, match="n_steps"):
+        n_step_transitions(data, 0, gamma)

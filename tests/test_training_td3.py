@@ -12,7 +12,14 @@ from plume_rl.modules import lstm_actor, make_primers, mlp_actor, q_critic
 from plume_rl.policies import SurgeCastPolicy
 from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
 from plume_rl.training.losses import masked_bc_loss
-from plume_rl.training.replay import MASK_KEY, TRAJ_KEY, episode_bounds, pad_episodes, recompute_states
+from plume_rl.training.replay import (
+    DISCOUNT_KEY,
+    MASK_KEY,
+    TRAJ_KEY,
+    episode_bounds,
+    pad_episodes,
+    recompute_states,
+)
 from plume_rl.training.td3 import TD3Learner
 from plume_rl.transforms import standard_transforms
 
@@ -103,6 +110,11 @@ def test_td_target_is_the_clipped_double_q_and_ends_at_termination():
     r = batch.get(("next", "reward"))
     expected = torch.where(batch.get(("next", "terminated")), r, r + 0.5 * q)
     torch.testing.assert_close(y, expected)
+    # n-step transitions bootstrap with their own discount, gamma^m
+    discount = torch.tensor([0.5, 0.25, 0.125, 0.5] * 2).unsqueeze(-1)
+    batch.set(DISCOUNT_KEY, discount)
+    expected = torch.where(batch.get(("next", "terminated")), r, r + discount * q)
+    torch.testing.assert_close(learner.td_target(batch), expected)
 
 
 def _episodes(lengths: list[int], dim: int = OBS) -> TensorDict:

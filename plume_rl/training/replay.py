@@ -18,15 +18,20 @@ from torchrl.data import LazyTensorStorage, RandomSampler, SliceSampler, TensorD
 from plume_rl.demos import TRAJ_KEY
 
 __all__ = [
+    "DISCOUNT_KEY",
     "MASK_KEY",
     "TRAJ_KEY",
     "TrajectoryIds",
     "episode_bounds",
     "pad_episodes",
     "make_replay_buffer",
+    "n_step_transitions",
     "recompute_states",
     "sample_batch",
 ]
+
+#: The discount of an n-step transition's bootstrap, ``γ^m`` for a window of ``m`` steps (:func:`n_step_transitions`).
+DISCOUNT_KEY = "discount"
 
 #: Real (True) vs padded (False) steps of a padded batch (``SliceSampler(pad_output=True)``, :func:`pad_episodes`).
 MASK_KEY = ("collector", "mask")
@@ -192,3 +197,56 @@ def sample_batch(rb: TensorDictReplayBuffer, n: int, slice_len: int | None = Non
     if MASK_KEY not in batch.keys(True, True):
         batch.set(MASK_KEY, torch.ones(batch.shape[0], dtype=torch.bool, device=batch.device))
     return batch.reshape(n, slice_len)
+
+
+@torch.no_grad()
+def n_step_transitions(data: TensorDictBase, n_steps: int, gamma: float) -> TensorDictBase:
+    """One-step transitions ``[..., T]`` (time last) rewritten as n-step transitions (Sutton 1988; D4PG, R2D2).
+
+    Step ``t``'s window runs over ``m ≤ n_steps`` steps: it stops after the step where ``("next", "done")`` is set,
+    before the trajectory id (:data:`TRAJ_KEY`, where present) changes, and at the end of the time dimension. Then
+    ``("next", "reward")`` is ``Σ_{k<m} γ^k r_{t+k}``, every other ``next`` entry (observations, ``terminated``,
+    ``truncated``, ``done``) is that of step ``t + m − 1``, and :data:`DISCOUNT_KEY` holds ``γ^m``, the discount of
+    the bootstrap: the TD target is ``reward + discount · (1 − terminated) · Q'(next)``. A window cut by the end of
+    the data is shorter, not wrong: its target is an unbiased ``m``-step one. A truncated episode bootstraps from
+    its last observation, as a one-step transition does.
+
+    Args:
+        data: Transitions with ``("next", "reward")`` and ``("next", "done")``; the last dimension is time, one
+            trajectory after another along it (a collector's ``[B, T]`` batch, or flat episodes ``[N]``).
+        n_steps: Window length ``n >= 1``; 1 returns a copy with :data:`DISCOUNT_KEY` = ``γ``.
+        gamma: Discount ``γ``.
+
+    Returns:
+        A new TensorDict shaped like ``data``.
+    """
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+    if data.ndim < 1:
+        raise ValueError("n_step_transitions needs a time dimension")
+    flat = data.reshape(-1, data.shape[-1])
+    rows, steps = flat.shape
+    nxt = flat.get("next")
+    reward = nxt.get("reward")
+    done = nxt.get("done").reshape(rows, steps)
+    traj = flat.get(TRAJ_KEY, None)
+    t = torch.arange(steps, device=reward.device).expand(rows, steps)
+    r_idx = torch.arange(rows, device=reward.device).unsqueeze(1).expand(rows, steps)
+    ret = torch.zeros_like(reward)
+    discount = torch.ones_like(reward)
+    last = t.clone()
+    alive = torch.ones(rows, steps, dtype=torch.bool, device=reward.device)
+    for k in range(n_steps):
+        idx = (t + k).clamp_max(steps - 1)
+        alive = alive & (t + k < steps)
+        if traj is not None:
+            alive = alive & (traj.reshape(rows, steps)[r_idx, idx] == traj.reshape(rows, steps))
+        ret = ret + torch.where(alive.unsqueeze(-1), reward[r_idx, idx] * gamma**k, 0.0)
+        discount = torch.where(alive.unsqueeze(-1), torch.full_like(discount, gamma ** (k + 1)), discount)
+        last = torch.where(alive, idx, last)
+        alive = alive & ~done[r_idx, idx]
+    out = flat.clone()
+    out.set("next", nxt[r_idx, last])
+    out.set(("next", "reward"), ret)
+    out.set(DISCOUNT_KEY, discount)
+    return out.reshape(data.shape)

@@ -243,14 +243,18 @@ class ReplayConfig:
     Attributes:
         capacity: Transitions kept.
         slice_len: Length of the sequence slices sampled for recurrent training (``SliceSampler``).
+        n_steps: MLP DDPG: transitions are stored as n-step ones (``n_steps`` rewards summed, the bootstrap
+            discounted by ``γ^n``; :func:`plume_rl.training.replay.n_step_transitions`); 1: one-step TD.
     """
 
     capacity: int = 200_000
     slice_len: int = 32
+    n_steps: int = 1
 
     def __post_init__(self) -> None:
         check("capacity", self.capacity, gt=0)
         check("slice_len", self.slice_len, gt=0)
+        check("n_steps", self.n_steps, ge=1, integer=True)
 
 
 @dataclass(frozen=True)

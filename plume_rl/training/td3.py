@@ -38,7 +38,7 @@ from torchrl.modules import set_recurrent_mode
 from plume_rl.modules import ACTION_KEY, QCritic, wrap_heading
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.training.losses import circular_distance, masked_mean
-from plume_rl.training.replay import MASK_KEY, TRAJ_KEY
+from plume_rl.training.replay import DISCOUNT_KEY, MASK_KEY, TRAJ_KEY
 
 __all__ = ["TD3Learner"]
 
@@ -118,7 +118,11 @@ class TD3Learner(nn.Module):
 
     @torch.no_grad()
     def td_target(self, batch: TensorDictBase) -> torch.Tensor:
-        """``r + γ (1 − terminated) min_j Q'_j(z', π'(o') + ε)``, shape like the reward."""
+        """``r + γ (1 − terminated) min_j Q'_j(z', π'(o') + ε)``, shape like the reward.
+
+        On n-step transitions (:func:`~plume_rl.training.replay.n_step_transitions`) ``r`` is the window's discounted
+        return and ``γ`` is the batch's own :data:`~plume_rl.training.replay.DISCOUNT_KEY` (``γ^m``).
+        """
         nxt = self._next(batch)
         with set_recurrent_mode(self.recurrent):
             self.target_actor(nxt)
@@ -130,7 +134,8 @@ class TD3Learner(nn.Module):
         q_next = torch.stack(self.target_critic.q(nxt)).min(0).values
         reward = batch.get(("next", "reward"))
         terminated = batch.get(("next", "terminated")).to(reward.dtype)
-        return reward + self.gamma * (1.0 - terminated) * q_next
+        discount = batch.get(DISCOUNT_KEY, None)  # n-step transitions carry their own γ^m
+        return reward + (self.gamma if discount is None else discount) * (1.0 - terminated) * q_next
 
     def critic_loss(self, batch: TensorDictBase, mask: torch.Tensor) -> tuple[torch.Tensor, TensorDictBase]:
         """The TD loss of every head at the data action; also returns the batch with the critic's embedding."""
