@@ -288,6 +288,34 @@ def test_plume_epsilon_greedy_noise_only_off_plume():
     assert (a[:500] == 3.0).all() and a[500:].std() > 1.4 and in_heading_range(a)
 
 
+def test_plume_epsilon_greedy_correlated_noise_is_an_ar1_process_reset_at_episode_start():
+    torch.manual_seed(0)
+    tau, n, steps = 8.0, 2000, 40
+    explore = PlumeEpsilonGreedy(eps_init=0.0, eps_end=0.0, sigma_init=0.5, sigma_end=0.5, correlation_steps=tau)
+    noise = []
+    for t in range(steps):
+        td = _td([50.0] * n)
+        td.set("action", torch.zeros(n, 1))  # far from ±π: no wrap
+        td.set("is_init", torch.full((n, 1), t == 20))  # every episode restarts at step 20
+        noise.append(explore(td)["action"].squeeze(-1))
+    x = torch.stack(noise)  # (steps, n)
+    rho = math.exp(-1.0 / tau)
+
+    def corr(a, b):
+        return float(torch.corrcoef(torch.stack([a, b]))[0, 1])
+
+    assert x.std(1).sub(0.5).abs().max() < 0.05  # stationary: sigma at every step, the first one too
+    assert corr(x[10], x[11]) == pytest.approx(rho, abs=0.05) and corr(x[10], x[14]) == pytest.approx(rho**4, abs=0.05)
+    assert abs(corr(x[19], x[20])) < 0.07  # drawn afresh at is_init
+    # correlation_steps = 0: the white noise of the paper's module, draw for draw
+    torch.manual_seed(1)
+    white = PlumeEpsilonGreedy(eps_init=0.0, eps_end=0.0, sigma_init=0.5, sigma_end=0.5)(_td([50.0] * 8))["action"]
+    torch.manual_seed(1)
+    torch.testing.assert_close(white, wrap_heading(3.0 + torch.randn(8, 1) * 0.5))
+    with pytest.raises(ValueError, match="correlation_steps"):
+        PlumeEpsilonGreedy(correlation_steps=-1.0)
+
+
 def test_plume_epsilon_greedy_on_env_and_fallback():
     env = make()
     actor = mlp_actor(OBS, hidden=(16,))

@@ -40,6 +40,7 @@ def test_overrides_are_typed_and_nested():
         (["optim.gamma=1.5"], "gamma must be in"),
         (["optim.batch_size=500000"], "larger than replay.capacity"),
         (["exploration.kind=boltzmann"], "exploration.kind"),
+        (["exploration.kind=ou", "exploration.correlation_steps=8"], "correlation_steps is for kind .plume_epsilon."),
         (["algorithm=sac"], "algorithm"),
         (["seed=1099511627776"], "evaluation seeds"),
         (["env.num_envs=0"], "num_envs must be > 0"),
@@ -55,6 +56,13 @@ def test_overrides_are_typed_and_nested():
 def test_bad_values_are_errors_naming_the_key(overrides, match):
     with pytest.raises(ConfigError, match=match):
         load_recipe("lstm_ddpg", overrides)
+
+
+def test_n_steps_must_be_a_whole_number_of_steps():
+    assert load_recipe("ddpg", ["replay.n_steps=3"]).replay.n_steps == 3
+    for bad in ("0", "2.5"):
+        with pytest.raises(ConfigError, match=r"'replay.n_steps' in .*(must be an integer >= 1|expected an integer)"):
+            load_recipe("ddpg", [f"replay.n_steps={bad}"])
 
 
 def test_training_rewards_merge_into_the_training_env_only():

@@ -140,9 +140,12 @@ class PlumeEpsilonGreedy(TensorDictModuleBase):
 
     A row is *in the plume* if it detected within the last ``calm_after`` seconds; its action is left untouched.
     On the other rows the heading gets Gaussian noise ``N(0, sigma²)`` and, with probability ``eps``, is replaced by
-    a uniform random heading. ``eps`` and ``sigma`` anneal linearly over ``annealing_num_steps`` frames
-    (:meth:`step`). Nothing is changed under ``ExplorationType.DETERMINISTIC`` (or ``MODE`` / ``MEAN``). The output
-    heading is wrapped into ``[-π, π]``.
+    a uniform random heading. With ``correlation_steps`` ``τ > 0`` the Gaussian noise is correlated in time, an AR(1)
+    (discretised Ornstein-Uhlenbeck) process per row, ``n_t = ρ n_{t−1} + √(1 − ρ²) ξ_t``, ``ρ = exp(−1/τ)``,
+    of stationary standard deviation ``sigma``, drawn afresh where ``is_init`` is set: a lost vehicle then holds an
+    offset heading for about ``τ`` steps, legs rather than a jitter. ``eps`` and ``sigma`` anneal linearly over
+    ``annealing_num_steps`` frames (:meth:`step`). Nothing is changed under ``ExplorationType.DETERMINISTIC`` (or
+    ``MODE`` / ``MEAN``). The output heading is wrapped into ``[-π, π]``.
 
     The time since the last detection is read from ``since_key`` (``time_since_detection``, written by
     :class:`~plume_rl.transforms.PlumeFeatures` in the standard stack). Where that entry is missing (the bare env),
@@ -157,6 +160,7 @@ class PlumeEpsilonGreedy(TensorDictModuleBase):
         sigma_end: Final standard deviation (rad).
         annealing_num_steps: Frames over which ``eps`` and ``sigma`` anneal.
         calm_after: Seconds after a detection during which no noise is added.
+        correlation_steps: Correlation time ``τ`` of the Gaussian noise (steps); 0: independent at every step.
         action_key: The action entry.
         since_key: The time-since-detection entry (s).
         detection_key: The detection entry (fallback).
@@ -174,6 +178,7 @@ class PlumeEpsilonGreedy(TensorDictModuleBase):
         sigma_end: float = 0.1,
         annealing_num_steps: int = 100_000,
         calm_after: float = 5.0,
+        correlation_steps: float = 0.0,
         action_key: NestedKey = "action",
         since_key: NestedKey = "time_since_detection",
         detection_key: NestedKey = "detection",
@@ -186,6 +191,8 @@ class PlumeEpsilonGreedy(TensorDictModuleBase):
             raise ValueError(f"need 0 <= sigma_end <= sigma_init, got {sigma_init}, {sigma_end}")
         if calm_after < 0:
             raise ValueError(f"calm_after must be >= 0, got {calm_after}")
+        if not correlation_steps >= 0:
+            raise ValueError(f"correlation_steps must be >= 0, got {correlation_steps}")
         super().__init__()
         self.action_key = action_key
         self.since_key = since_key
@@ -196,6 +203,7 @@ class PlumeEpsilonGreedy(TensorDictModuleBase):
         self.out_keys = [action_key]
         self.spec = spec if spec is None or isinstance(spec, Composite) else Composite({action_key: spec})
         self.calm_after = float(calm_after)
+        self.rho = math.exp(-1.0 / correlation_steps) if correlation_steps > 0 else 0.0
         self.annealing_num_steps = int(annealing_num_steps)
         for name, value in (
             ("eps_init", eps_init),
@@ -207,6 +215,7 @@ class PlumeEpsilonGreedy(TensorDictModuleBase):
         ):
             self.register_buffer(name, torch.tensor(float(value)))
         self._last_detection: torch.Tensor | None = None  # (B, 1) s, fallback tracking only
+        self._noise: torch.Tensor | None = None  # the AR(1) state of each row (unit variance), if correlated
 
     def step(self, frames: int = 1) -> None:
         """Anneals ``eps`` and ``sigma`` by ``frames`` frames."""
@@ -234,13 +243,28 @@ class PlumeEpsilonGreedy(TensorDictModuleBase):
         action = tensordict.get(self.action_key)
         return (self.time_since_detection(tensordict) > self.calm_after).expand_as(action)
 
+    def gaussian_noise(self, tensordict: TensorDictBase, action: torch.Tensor) -> torch.Tensor:
+        """Unit-variance noise like ``action``: white, or the rows' AR(1) processes one step on."""
+        xi = torch.randn_like(action)
+        if self.rho == 0.0:
+            return xi
+        prev, init = self._noise, tensordict.get(self.is_init_key, None)
+        if prev is None or prev.shape != xi.shape:
+            noise = xi  # a fresh batch starts from the stationary distribution
+        else:
+            noise = self.rho * prev + math.sqrt(1.0 - self.rho**2) * xi
+            if init is not None:  # so does every new episode
+                noise = torch.where(init.bool().expand_as(xi), xi, noise)
+        self._noise = noise
+        return noise
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Adds noise to the headings of the rows that lost the plume (in ``RANDOM`` exploration only)."""
         if not _exploring():
             return tensordict
         action = tensordict.get(self.action_key)
         lost = self.lost(tensordict)
-        noisy = action + torch.randn_like(action) * self.sigma
+        noisy = action + self.gaussian_noise(tensordict, action) * self.sigma
         uniform = (torch.rand_like(action) * 2.0 - 1.0) * math.pi
         replace = torch.rand_like(action) < self.eps
         noisy = wrap_heading(torch.where(replace, uniform, noisy))

@@ -145,10 +145,12 @@ def exploration_module(
     sigma_end: float,
     annealing_frames: int,
     calm_after: float = 5.0,
+    correlation_steps: float = 0.0,
 ) -> TensorDictModuleBase:
     """The exploration noise of a deterministic actor: ``plume_epsilon`` (the paper's), ``gaussian`` or ``ou``.
 
-    Every kind anneals over ``annealing_frames`` frames through its ``step(frames)``.
+    Every kind anneals over ``annealing_frames`` frames through its ``step(frames)``. ``calm_after`` (s) and
+    ``correlation_steps`` are ``plume_epsilon``'s (:class:`~plume_rl.modules.PlumeEpsilonGreedy`).
     """
     if kind == "plume_epsilon":
         return PlumeEpsilonGreedy(
@@ -157,6 +159,7 @@ def exploration_module(
             sigma_end=sigma_end,
             annealing_num_steps=annealing_frames,
             calm_after=calm_after,
+            correlation_steps=correlation_steps,
         )
     if kind == "gaussian":
         return gaussian_exploration(action_spec, sigma_init, sigma_end, annealing_frames)

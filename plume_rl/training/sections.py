@@ -267,6 +267,8 @@ class ExplorationConfig:
         sigma_end: Final noise std (rad).
         annealing_frames: Frames over which the noise anneals.
         calm_after: ``plume_epsilon``: seconds without a detection after which noise is applied.
+        correlation_steps: ``plume_epsilon``: correlation time of its Gaussian noise (steps; an AR(1) process per
+            vehicle, so that a lost vehicle holds an offset heading for legs of about this many steps); 0: white.
     """
 
     kind: Literal["plume_epsilon", "gaussian", "ou"] = "plume_epsilon"
@@ -274,12 +276,16 @@ class ExplorationConfig:
     sigma_end: float = 0.1
     annealing_frames: int = 100_000
     calm_after: float = 5.0
+    correlation_steps: float = 0.0
 
     def __post_init__(self) -> None:
         check("sigma_init", self.sigma_init, ge=0)
         check("sigma_end", self.sigma_end, ge=0)
         check("annealing_frames", self.annealing_frames, gt=0)
         check("calm_after", self.calm_after, ge=0)
+        check("correlation_steps", self.correlation_steps, ge=0)
+        if self.correlation_steps and self.kind != "plume_epsilon":
+            raise ValueError(f"correlation_steps is for kind 'plume_epsilon' only, not {self.kind!r}")
 
 
 @dataclass(frozen=True)
