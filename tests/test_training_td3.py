@@ -10,6 +10,7 @@ from tensordict import TensorDict
 from plume_rl.envs import make_env
 from plume_rl.modules import lstm_actor, make_primers, mlp_actor, q_critic
 from plume_rl.policies import SurgeCastPolicy
+from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
 from plume_rl.training.losses import masked_bc_loss
 from plume_rl.training.replay import (
@@ -138,6 +139,50 @@ def test_pad_episodes_keeps_every_step_in_order_and_masks_the_padding():
     assert mask.sum(1).tolist() == [3, 1, 4]
     torch.testing.assert_close(padded.get("observation")[mask], data.get("observation"))
     assert (padded.get("step")[0] == torch.tensor([0, 1, 2, 2])).all()  # padding repeats the last step
+
+
+def test_behaviour_cloning_gathers_only_what_the_actor_reads_and_steps_as_on_the_whole_data():
+    torch.manual_seed(0)
+    actor = lstm_actor(OBS, hidden_size=8, head=(8,))
+    data = _episodes([3, 2, 9, 4])
+    data.set("junk", torch.randn(len(data), 64))  # e.g. the critic's stored states: nothing the actor reads
+    data.set(("next", "observation"), torch.randn(len(data), OBS))
+    reference = copy.deepcopy(actor)
+    opt = torch.optim.Adam(reference.parameters(), lr=1e-3)
+    padded = pad_episodes(data)
+    cloning = BehaviourCloning(actor, data, recurrent=True, batch_size=2, lr=1e-3)
+    assert set(cloning.demos.keys(True, True)) == {"observation", "is_init", "action", TRAJ_KEY, MASK_KEY}
+    for step in range(3):
+        torch.manual_seed(step)
+        loss = cloning.step()
+        torch.manual_seed(step)  # the same episodes, from all the data, cut to the longest of them
+        batch = padded[torch.randint(4, (2,))]
+        ref = masked_bc_loss(reference, batch[:, : int(batch.get(MASK_KEY).sum(-1).max())], recurrent=True)
+        opt.zero_grad()
+        ref.backward()
+        opt.step()
+        assert loss == float(ref.detach())
+    for a, b in zip(actor.state_dict().values(), reference.state_dict().values(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_behaviour_cloning_cuts_the_batch_to_its_longest_episode_without_changing_the_loss():
+    torch.manual_seed(0)
+    actor = lstm_actor(OBS, hidden_size=8, head=(8,))
+    cloning = BehaviourCloning(actor, _episodes([3, 2, 9, 4]), recurrent=True, batch_size=2, lr=1e-3)
+    assert cloning.demos.shape == (4, 9)
+    torch.manual_seed(1)  # draws episodes 1 and 3 (2 and 4 steps)
+    full = cloning.demos[torch.randint(4, (2,))]
+    longest = int(full.get(MASK_KEY).sum(-1).max())
+    assert longest < 9  # the draw leaves the longest episode out, so there is padding to cut
+    reference = float(masked_bc_loss(actor, full, recurrent=True).detach())  # the whole padded width, before the step
+    seen = []
+    forward = actor.forward
+    actor.forward = lambda td, *a, **k: (seen.append(td.shape[-1]), forward(td, *a, **k))[1]
+    torch.manual_seed(1)  # the same rows
+    loss = cloning.step()
+    assert seen == [longest]
+    assert loss == pytest.approx(reference, rel=1e-6)
 
 
 def test_recompute_states_matches_a_step_by_step_rollout():

@@ -1,8 +1,10 @@
 """Behaviour cloning of a heading actor on demonstrations, shared by every recipe (Section VI-D's pretraining).
 
 Recurrent actors clone whole episodes from their first step (zero state), so every step sees the history it had
-when the expert acted; MLP actors clone transitions. An optional second batch (the clone's own rollouts, labelled by
-the expert: DAgger) is cloned against its :data:`~plume_rl.training.dagger.EXPERT_ACTION_KEY` in the same step.
+when the expert acted; each batch is cut to its longest episode (the padding after it is masked out anyway, and an
+LSTM's real steps do not depend on the steps after them). MLP actors clone transitions. An optional second batch
+(the clone's own rollouts, labelled by the expert: DAgger) is cloned against its
+:data:`~plume_rl.training.dagger.EXPERT_ACTION_KEY` in the same step.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.training.losses import masked_bc_loss
-from plume_rl.training.replay import pad_episodes
+from plume_rl.training.replay import MASK_KEY, TRAJ_KEY, pad_episodes
 
 __all__ = ["BehaviourCloning"]
 
@@ -33,12 +35,17 @@ class BehaviourCloning:
         self, actor: TensorDictModuleBase, demos: TensorDictBase, *, recurrent: bool, batch_size: int, lr: float
     ) -> None:
         self.actor, self.recurrent, self.batch_size = actor, bool(recurrent), int(batch_size)
+        # only what the actor reads and the loss needs: each step's gather then copies a fraction of the data
+        present = set(demos.keys(True, True))
+        demos = demos.select(*(k for k in dict.fromkeys([*actor.in_keys, "action", TRAJ_KEY]) if k in present))
         self.demos = pad_episodes(demos) if recurrent else demos
         self.optimizer = torch.optim.Adam(actor.parameters(), lr=lr)
 
     def step(self, labelled: TensorDictBase | None = None) -> float:
         """One step on a batch of demonstrations (plus ``labelled`` data, cloned against the expert's labels)."""
         demo = self.demos[torch.randint(self.demos.shape[0], (self.batch_size,), device=self.demos.device)]
+        if self.recurrent:  # padded [B, T_max] episodes: only up to the batch's longest one
+            demo = demo[:, : int(demo.get(MASK_KEY).sum(-1).max())]
         loss = masked_bc_loss(self.actor, demo, recurrent=self.recurrent)
         if labelled is not None:
             loss = loss + masked_bc_loss(self.actor, labelled, recurrent=self.recurrent, target_key=EXPERT_ACTION_KEY)
