@@ -155,34 +155,14 @@ def test_behaviour_cloning_gathers_only_what_the_actor_reads_and_steps_as_on_the
     for step in range(3):
         torch.manual_seed(step)
         loss = cloning.step()
-        torch.manual_seed(step)  # the same episodes, from all the data, cut to the longest of them
-        batch = padded[torch.randint(4, (2,))]
-        ref = masked_bc_loss(reference, batch[:, : int(batch.get(MASK_KEY).sum(-1).max())], recurrent=True)
+        torch.manual_seed(step)  # the same episodes, from all the data
+        ref = masked_bc_loss(reference, padded[torch.randint(4, (2,))], recurrent=True)
         opt.zero_grad()
         ref.backward()
         opt.step()
         assert loss == float(ref.detach())
     for a, b in zip(actor.state_dict().values(), reference.state_dict().values(), strict=True):
         assert torch.equal(a, b)
-
-
-def test_behaviour_cloning_cuts_the_batch_to_its_longest_episode_without_changing_the_loss():
-    torch.manual_seed(0)
-    actor = lstm_actor(OBS, hidden_size=8, head=(8,))
-    cloning = BehaviourCloning(actor, _episodes([3, 2, 9, 4]), recurrent=True, batch_size=2, lr=1e-3)
-    assert cloning.demos.shape == (4, 9)
-    torch.manual_seed(1)  # draws episodes 1 and 3 (2 and 4 steps)
-    full = cloning.demos[torch.randint(4, (2,))]
-    longest = int(full.get(MASK_KEY).sum(-1).max())
-    assert longest < 9  # the draw leaves the longest episode out, so there is padding to cut
-    reference = float(masked_bc_loss(actor, full, recurrent=True).detach())  # the whole padded width, before the step
-    seen = []
-    forward = actor.forward
-    actor.forward = lambda td, *a, **k: (seen.append(td.shape[-1]), forward(td, *a, **k))[1]
-    torch.manual_seed(1)  # the same rows
-    loss = cloning.step()
-    assert seen == [longest]
-    assert loss == pytest.approx(reference, rel=1e-6)
 
 
 def test_recompute_states_matches_a_step_by_step_rollout():

@@ -1,10 +1,8 @@
 """Behaviour cloning of a heading actor on demonstrations, shared by every recipe (Section VI-D's pretraining).
 
 Recurrent actors clone whole episodes from their first step (zero state), so every step sees the history it had
-when the expert acted; each batch is cut to its longest episode (the padding after it is masked out anyway, and an
-LSTM's real steps do not depend on the steps after them). MLP actors clone transitions. An optional second batch
-(the clone's own rollouts, labelled by the expert: DAgger) is cloned against its
-:data:`~plume_rl.training.dagger.EXPERT_ACTION_KEY` in the same step.
+when the expert acted; MLP actors clone transitions. An optional second batch (the clone's own rollouts, labelled by
+the expert: DAgger) is cloned against its :data:`~plume_rl.training.dagger.EXPERT_ACTION_KEY` in the same step.
 """
 
 from __future__ import annotations
@@ -15,7 +13,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.training.losses import masked_bc_loss
-from plume_rl.training.replay import MASK_KEY, TRAJ_KEY, pad_episodes
+from plume_rl.training.replay import TRAJ_KEY, pad_episodes
 
 __all__ = ["BehaviourCloning"]
 
@@ -44,8 +42,6 @@ class BehaviourCloning:
     def step(self, labelled: TensorDictBase | None = None) -> float:
         """One step on a batch of demonstrations (plus ``labelled`` data, cloned against the expert's labels)."""
         demo = self.demos[torch.randint(self.demos.shape[0], (self.batch_size,), device=self.demos.device)]
-        if self.recurrent:  # padded [B, T_max] episodes: only up to the batch's longest one
-            demo = demo[:, : int(demo.get(MASK_KEY).sum(-1).max())]
         loss = masked_bc_loss(self.actor, demo, recurrent=self.recurrent)
         if labelled is not None:
             loss = loss + masked_bc_loss(self.actor, labelled, recurrent=self.recurrent, target_key=EXPERT_ACTION_KEY)
