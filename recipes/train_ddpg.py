@@ -189,7 +189,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         overrides=cfg.env.overrides,
     )
     modules = {"keeper": keeper, "learner": learner, "explore": explore, **learner.optimizers()}
-    generators = {"env": env.base_env.rng}
+    generators = env.base_env.generators  # a scenario mixture has one per scenario
     buffers = {"online": rb}
     if resume:
         state = ckpt.load_last(replay_buffers=buffers)

@@ -158,7 +158,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         overrides=cfg.env.overrides,
     )
     modules = {"actor": actor, "value": value, "optim": optim, "keeper": keeper}
-    generators = {"env": base_env.rng}
+    generators = base_env.generators  # a scenario mixture has one per scenario
     counters = {"frames": 0, "episodes": 0, "updates": 0, "elapsed_s": 0.0, "pretrained": 0}
     if resume:
         state = checkpointer.load_last()

@@ -218,6 +218,29 @@ def test_resume_after_a_kill_continues_the_run(tmp_path, monkeypatch):
     _outputs_ok(run_dir)
 
 
+def test_a_scenario_mixture_trains_checkpoints_every_blocks_generator_and_resumes(tmp_path, monkeypatch):
+    real = plume_rl.training.collection.Collector
+
+    class DyingCollector(real):
+        def __iter__(self):
+            for i, batch in enumerate(super().__iter__()):
+                if i == 3:  # after 48 steps of every vehicle: episodes (40 steps at most) have ended
+                    raise _Killed("killed")
+                yield batch
+
+    monkeypatch.setattr(plume_rl.training.collection, "Collector", DyingCollector)
+    over = [*TINY, "env.history=2", "env.scenarios=[steady, meander]"]  # env.overrides apply to each scenario
+    with pytest.raises(_Killed):
+        train("ddpg", over, root=tmp_path)
+    run_dir = tmp_path / "ddpg"
+    saved = Checkpointer(run_dir).load_last()["rng"]["generators"]
+    assert set(saved) == {"env", "env.1"} and not torch.equal(saved["env"], saved["env.1"])
+    monkeypatch.setattr(plume_rl.training.collection, "Collector", real)
+    train(resume=run_dir)
+    assert Checkpointer(run_dir).load_last()["counters"]["frames"] == 256
+    _outputs_ok(run_dir)
+
+
 def test_train_cli_and_bad_input(tmp_path, capsys):
     assert (
         main(["train", "ddpg", *TINY, "env.history=2", "--root", str(tmp_path), "--rerun", "--rerun-episodes", "2"])

@@ -112,6 +112,15 @@ def test_resume_continues_counters_and_logs(train_ppo, tmp_path, recipe):
     assert (run_dir / "eval-step-256" / "summary.json").is_file()
 
 
+def test_ppo_on_a_scenario_mixture_checkpoints_every_blocks_generator(train_ppo, tmp_path):
+    run_dir, summary = _run(
+        train_ppo, tmp_path, "ppo", ["env.history=0", "env.num_envs=8", "env.scenarios=[steady, meander]"]
+    )
+    _check_outputs(run_dir, summary)
+    saved = torch.load(Checkpointer(run_dir).path(256), weights_only=True)["rng"]["generators"]
+    assert set(saved) == {"env", "env.1"}
+
+
 def test_resume_without_checkpoint_fails(train_ppo, tmp_path):
     cfg = load_recipe("ppo", [*TINY, "env.history=0"])
     run_dir = create_run_dir(cfg.name, tmp_path)

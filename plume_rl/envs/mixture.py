@@ -116,6 +116,16 @@ class ScenarioMixtureEnv(EnvBase):
         """The scenario of each row, ``B`` entries."""
         return [sc for sc in self.scenarios for _ in range(self._per)]
 
+    @property
+    def rng(self) -> torch.Generator:
+        """The first block's generator: where draws for the whole env come from (e.g. collector workers' seeds)."""
+        return self.blocks[0].rng
+
+    @property
+    def generators(self) -> dict[str, torch.Generator]:
+        """Every block's generator, for checkpoints: ``env`` (block 0, as a single env's), ``env.1``, ``env.2``, ..."""
+        return {("env" if i == 0 else f"env.{i}"): env.rng for i, env in enumerate(self.blocks)}
+
     def _split(self, td: TensorDictBase | None) -> list[TensorDictBase | None]:
         if td is None:
             return [None] * len(self.blocks)

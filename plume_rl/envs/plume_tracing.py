@@ -224,6 +224,11 @@ class PlumeTracingEnv(EnvBase):
         else:
             self.rng.manual_seed(seed)
 
+    @property
+    def generators(self) -> dict[str, torch.Generator]:
+        """The env's random generators by name, for checkpoints: ``{"env": rng}``."""
+        return {"env": self.rng}
+
     # ------------------------------------------------------------------ helpers
     @property
     def _active(self) -> TensorDict:
