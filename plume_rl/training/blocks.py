@@ -23,7 +23,7 @@ from torchrl.envs import EnvBase
 
 from plume_rl.demos import collect_demonstrations, read_demonstrations
 from plume_rl.envs import make_env
-from plume_rl.evaluation import check_training_seed, evaluate, write_report
+from plume_rl.evaluation import EvaluationReport, check_training_seed, evaluate, write_report
 from plume_rl.modules import (
     PlumeEpsilonGreedy,
     QCritic,
@@ -436,7 +436,7 @@ def save_and_evaluate(
     num_envs: int,
     device: str = "cpu",
     overrides: Mapping[str, Any] | None = None,
-):
+) -> EvaluationReport:
     """Saves each final actor as a policy file (never over an existing one), then scores ``policy.pt``.
 
     Args:
