@@ -230,6 +230,7 @@ def n_step_transitions(data: TensorDictBase, n_steps: int, gamma: float) -> Tens
     reward = nxt.get("reward")
     done = nxt.get("done").reshape(rows, steps)
     traj = flat.get(TRAJ_KEY, None)
+    traj = None if traj is None else traj.reshape(rows, steps)
     t = torch.arange(steps, device=reward.device).expand(rows, steps)
     r_idx = torch.arange(rows, device=reward.device).unsqueeze(1).expand(rows, steps)
     ret = torch.zeros_like(reward)
@@ -240,9 +241,9 @@ def n_step_transitions(data: TensorDictBase, n_steps: int, gamma: float) -> Tens
         idx = (t + k).clamp_max(steps - 1)
         alive = alive & (t + k < steps)
         if traj is not None:
-            alive = alive & (traj.reshape(rows, steps)[r_idx, idx] == traj.reshape(rows, steps))
+            alive = alive & (traj[r_idx, idx] == traj)
         ret = ret + torch.where(alive.unsqueeze(-1), reward[r_idx, idx] * gamma**k, 0.0)
-        discount = torch.where(alive.unsqueeze(-1), torch.full_like(discount, gamma ** (k + 1)), discount)
+        discount = torch.where(alive.unsqueeze(-1), gamma ** (k + 1), discount)
         last = torch.where(alive, idx, last)
         alive = alive & ~done[r_idx, idx]
     out = flat.clone()
