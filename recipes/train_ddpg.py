@@ -64,6 +64,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         device=cfg.device,
         history=cfg.env.history,
         window=cfg.env.window,
+        extra_features=cfg.env.extra_features,
         overrides=cfg.env.training_overrides(),
     )  # picklable: each collector worker builds its own copy of it
     env = env_recipe.build()
@@ -136,6 +137,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             only_successful=p.only_successful,
             history=cfg.env.history,
             window=cfg.env.window,
+            extra_features=cfg.env.extra_features,
             overrides=cfg.env.training_overrides(),
         )
 
@@ -181,6 +183,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         finalists=cfg.eval.finalists,
         history=cfg.env.history,
         window=cfg.env.window,
+        extra_features=cfg.env.extra_features,
         scenario=cfg.scenario,
         episodes=cfg.eval.interim_episodes,
         seed=cfg.eval.validation_seed,
@@ -343,6 +346,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         builder_kwargs=actor_kwargs,
         history=cfg.env.history,
         window=cfg.env.window,
+        extra_features=cfg.env.extra_features,
         metadata={
             "policy.pt": {**meta, **selection},
             "policy-last.pt": {**meta, "selected": "last"},

@@ -74,6 +74,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         device=cfg.device,
         history=cfg.env.history,
         window=cfg.env.window,
+        extra_features=cfg.env.extra_features,
         overrides=cfg.env.training_overrides(),
     )  # picklable: each collector worker builds its own copy of it
     env = env_recipe.build()
@@ -150,6 +151,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         finalists=cfg.eval.finalists,
         history=cfg.env.history,
         window=cfg.env.window,
+        extra_features=cfg.env.extra_features,
         scenario=cfg.scenario,
         episodes=cfg.eval.interim_episodes,
         seed=cfg.eval.validation_seed,
@@ -186,6 +188,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             only_successful=p.only_successful,
             history=cfg.env.history,
             window=cfg.env.window,
+            extra_features=cfg.env.extra_features,
             overrides=cfg.env.training_overrides(),
         )
         cloning = BehaviourCloning(actor, demos, recurrent=cfg.recurrent, batch_size=cfg.optim.batch_size, lr=p.lr)
@@ -308,6 +311,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         builder_kwargs=actor_kwargs,
         history=cfg.env.history,
         window=cfg.env.window,
+        extra_features=cfg.env.extra_features,
         metadata={
             "policy.pt": {**meta, **selection, "updates": updates},
             "policy-last.pt": {**meta, "selected": "last", "updates": updates},

@@ -360,3 +360,11 @@ def test_demos_cli(tmp_path, capsys):
     assert "seed" in capsys.readouterr().err
     assert main(["demos", "no-such-expert", "--out", str(tmp_path / "y")]) == 2
     assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
+    # an extra observation feature: recorded in the stack, and in the observation; an unknown one is refused first
+    extra = tmp_path / "extra"
+    assert main([*args[:-1], str(extra), "--extra-features", "ever_detected"]) == 0
+    rb, meta = load_demonstrations(extra)
+    assert meta["transforms"]["extra_features"] == ["ever_detected"] and rb[:]["observation"].shape[-1] == 10
+    capsys.readouterr()
+    assert main([*args[:-1], str(tmp_path / "z"), "--extra-features", "ever_detcted"]) == 2
+    assert "ever_detcted" in capsys.readouterr().err and not (tmp_path / "z").exists()

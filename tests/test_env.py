@@ -279,3 +279,33 @@ def test_a_plume_serves_episodes_per_plume_episodes_then_is_redrawn():
     assert not torch.equal(full["truth", "source"], sources[3])
     with pytest.raises(ValueError, match="episodes_per_plume"):
         plume_rl.make_env("steady", 1, episodes_per_plume=0)
+
+
+def test_ever_detected_is_the_running_max_of_detection_within_each_episode():
+    """``ever_detected`` against its definition, over episodes that end (and restart) at different steps."""
+    env = standard_transforms(
+        plume_rl.make_env("paper", 8, seed=3, max_steps=25, plume={"spin_up": 30.0}),
+        history=2,
+        extra_features=["ever_detected"],
+    )
+    check_env_specs(env, seed=0)
+    ro = env.rollout(80, RandomHeadingPolicy(seed=1), break_when_any_done=False)
+    assert ro["observation"].shape[-1] == 10 and ro["history"].shape[-1] == 2 * 11
+    det, ever = ro["detection"].squeeze(-1) > 0.5, ro["ever_detected"].squeeze(-1)
+    ref = torch.zeros_like(ever)
+    for t in range(ro.shape[1]):
+        fresh = ro["is_init"][:, t].squeeze(-1) if t else torch.ones_like(det[:, 0])
+        prev = torch.zeros_like(det[:, 0]) if t == 0 else ref[:, t - 1] > 0.5
+        ref[:, t] = (det[:, t] | (prev & ~fresh)).float()
+    assert torch.equal(ever, ref)
+    # it is the observation's last entry, unscaled, and it goes both ways: rows that find the plume, then restart
+    assert torch.equal(ro["observation"][..., -1], ever)
+    assert (ever[:, 1:] < ever[:, :-1]).any() and (ever[:, 1:] > ever[:, :-1]).any()
+
+
+def test_extra_features_reject_unknown_and_repeated_names():
+    env = plume_rl.make_env("paper", 2, seed=0, plume={"spin_up": 10.0})
+    with pytest.raises(ValueError, match="unknown feature 'ever_detcted'"):
+        standard_transforms(env, extra_features=["ever_detcted"])
+    with pytest.raises(ValueError, match="'ever_detected' is given twice"):
+        standard_transforms(env, extra_features=["ever_detected", "ever_detected"])

@@ -283,3 +283,30 @@ def test_fused_plume_loops_run_in_training_only(tmp_path, monkeypatch):
     # the training env stepped the fused loops; the final evaluation ran the scenario's own kernels
     assert evaluated and calls and all(n == len(calls) for n, _ in evaluated)
     assert all("fused" not in o.get("plume", {}) for _, o in evaluated)
+
+
+def test_extra_features_reach_the_training_env_demonstrations_policy_file_and_evaluation(tmp_path, monkeypatch):
+    buffers = []
+
+    def recording(*args, **kwargs):
+        buffers.append(make_replay_buffer(*args, **kwargs))
+        return buffers[-1]
+
+    monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
+    over = [*TINY, "env.history=2", "env.extra_features=[ever_detected]", "eval.interim_episodes=4"]
+    over += ["eval.every_frames=128", "eval.keep_best=true", "pretrain.episodes=4", "pretrain.num_envs=4"]
+    over += ["pretrain.bc_steps=2", "pretrain.critic_steps=2", "pretrain.only_successful=false"]
+    run_dir, _ = train("ddpg", over, root=tmp_path)
+    # the training env and the expert's demonstrations both carry the feature: 10 entries, 2 pairs of 11 in history
+    for rb in buffers:
+        stored = rb[:]
+        assert stored["observation"].shape[-1] == 10 and stored["history"].shape[-1] == 22
+        assert set(stored["observation"][:, -1].unique().tolist()) <= {0.0, 1.0}
+    meta = json.loads((run_dir / "demos" / "demos.json").read_text())
+    assert meta["transforms"]["extra_features"] == ["ever_detected"]
+    # the policy file asks for the same stack, and the evaluation builds it (_outputs_ok evaluates policy.pt)
+    assert torch.load(run_dir / "policy.pt", weights_only=False)["transforms"]["extra_features"] == ["ever_detected"]
+    _outputs_ok(run_dir)
+    # demonstrations recorded with another stack are refused, naming the difference
+    with pytest.raises(ValueError, match=r"extra_features=\['ever_detected'\]; the recipe uses .*extra_features=\[\]"):
+        train("ddpg", [*TINY, "env.history=2", f"pretrain.demos={run_dir / 'demos'}"], root=tmp_path / "again")

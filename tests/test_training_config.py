@@ -51,6 +51,8 @@ def test_overrides_are_typed_and_nested():
         (["pretrain.bc_weight=-1"], "bc_weight must be"),
         (["env.train_reward.detect=0.1"], "train_reward.detect: unknown reward"),
         (["env.train_reward.found=big"], "train_reward.found must be a finite number"),
+        (["env.extra_features=[ever_detcted]"], r"'env.extra_features' in .*unknown feature 'ever_detcted'"),
+        (["env.extra_features=[ever_detected, ever_detected]"], "'ever_detected' is given twice"),
     ],
 )
 def test_bad_values_are_errors_naming_the_key(overrides, match):

@@ -32,6 +32,7 @@ def _demos(args: argparse.Namespace) -> int:
         seed=args.seed,
         num_envs=args.num_envs,
         history=args.history,
+        extra_features=args.extra_features,
         only_successful=args.only_successful,
         overrides=overrides(args.set),
         expert_name=spec.name,
@@ -61,6 +62,13 @@ def add_demos(sub: argparse._SubParsersAction) -> None:
     )
     de.add_argument("expert", nargs="?", default="dp", help=f"policy: {', '.join(POLICY_NAMES)} or a policy file")
     de.add_argument("--history", type=int, default=0, help="(o, a) pairs in the history entry (0: none)")
+    de.add_argument(
+        "--extra-features",
+        nargs="*",
+        default=[],
+        metavar="NAME",
+        help="optional observation features, as a recipe's env.extra_features (e.g. ever_detected)",
+    )
     de.add_argument("--only-successful", action="store_true", help="keep only episodes that found the source")
     de.add_argument("--out", required=True, help="destination folder (must not exist)")
     de.set_defaults(func=_demos)

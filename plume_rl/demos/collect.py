@@ -26,7 +26,7 @@ from plume_rl.envs.scenario import Scenario, load_scenario
 from plume_rl.evaluation.rollout import Policy, finished_rows, rollout_steps
 from plume_rl.files import atomic_directory
 from plume_rl.progress import progress_bar
-from plume_rl.transforms.observation import standard_transforms
+from plume_rl.transforms.observation import stack_kwargs, standard_transforms
 
 __all__ = ["DemoInfo", "collect_demonstrations"]
 
@@ -66,6 +66,7 @@ def collect_demonstrations(
     num_envs: int = 64,
     history: int = 0,
     window: int = 5,
+    extra_features: tuple[str, ...] | list[str] = (),
     only_successful: bool = False,
     overrides: Mapping[str, Any] | None = None,
     expert_name: str | None = None,
@@ -76,13 +77,13 @@ def collect_demonstrations(
     """Rolls a policy out and writes its episodes into a TorchRL memmap storage at ``path``.
 
     The env is ``standard_transforms(make_env(scenario, num_envs, seed=seed, **overrides), history=history,
-    window=window)``. Every row runs episodes back to back (``env.step_and_maybe_reset``, partial resets) until
-    ``episodes`` episodes have finished; the first ``episodes`` to finish (rows finishing on the same step in row
-    order) are kept. Each kept episode is stored as one contiguous trajectory, in finishing order, with the usual
-    TorchRL layout: the root observation keys (raw env keys, ``observation``, ``history`` if any, ``is_init``,
+    window=window, extra_features=extra_features)``. Every row runs episodes back to back (``env.step_and_maybe_reset``,
+    partial resets) until ``episodes`` episodes have finished; the first ``episodes`` to finish (rows finishing on the
+    same step in row order) are kept. Each kept episode is stored as one contiguous trajectory, in finishing order, with
+    the usual TorchRL layout: the root observation keys (raw env keys, ``observation``, ``history`` if any, ``is_init``,
     ``episode_reward``, root done flags), ``action``, ``("next", ...)`` with ``reward``, ``done``, ``terminated``,
-    ``truncated`` and the next observations, plus :data:`TRAJ_KEY` (``-1, -2, ...``). The last step of every
-    trajectory has ``("next", "done")`` set: ``terminated`` for found/lost/out, ``truncated`` for a timeout.
+    ``truncated`` and the next observations, plus :data:`TRAJ_KEY` (``-1, -2, ...``). The last step of every trajectory
+    has ``("next", "done")`` set: ``terminated`` for found/lost/out, ``truncated`` for a timeout.
 
     The directory is built next to ``path`` (``.<name>.tmp-XXXX``) and renamed to ``path`` at the end, so ``path``
     either does not exist or holds a complete set; nothing is left behind on failure. The episodes are gathered in
@@ -98,6 +99,7 @@ def collect_demonstrations(
         num_envs: Vehicles run in parallel (a multiple of the scenario's ``vehicles_per_plume``).
         history: ``(o, a)`` pairs in the ``history`` entry (0: none), as in :func:`standard_transforms`.
         window: Steps over which the course feature is measured.
+        extra_features: Optional observation features (:data:`~plume_rl.transforms.EXTRA_FEATURES`).
         only_successful: Store only the episodes that found the source (``episodes`` still counts all episodes run).
         overrides: Scenario values to replace, e.g. ``{"max_steps": 200}``.
         expert_name: Name recorded in the metadata; default the policy's class name.
@@ -120,6 +122,7 @@ def collect_demonstrations(
     check("num_envs", num_envs, ge=1, integer=True)
     check("window", window, ge=1, integer=True)
     check("history", history, ge=0, integer=True)
+    stack = stack_kwargs(history, window, extra_features)
     if not isinstance(policy_or_factory, nn.Module) and not callable(policy_or_factory):
         raise TypeError(f"policy_or_factory must be a TensorDict module or a factory f(env), got {policy_or_factory!r}")
     if os.path.lexists(path):
@@ -127,7 +130,7 @@ def collect_demonstrations(
     overrides = dict(overrides or {})
     sc = load_scenario(scenario, **overrides)
     base = make_env(sc, num_envs, seed=seed, spare_plumes=spare_plumes)
-    env = standard_transforms(base, history=history, window=window)
+    env = standard_transforms(base, **stack)
     if isinstance(policy_or_factory, nn.Module):
         policy = policy_or_factory
     else:
@@ -155,7 +158,7 @@ def collect_demonstrations(
             "overrides": to_jsonable(overrides, default=str),
             "seed": seed,
             "num_envs": num_envs,
-            "transforms": {"stack": "standard_transforms", "history": history, "window": window, "normalize": True},
+            "transforms": {"stack": "standard_transforms", **stack, "normalize": True},
             "max_steps": sc.max_steps,
             "dt": sc.dt,
             "only_successful": only_successful,

@@ -38,7 +38,7 @@ from plume_rl.modules import (
 from plume_rl.policies.policy_file import save_policy
 from plume_rl.policies.registry import PolicySpec, resolve_policy
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
-from plume_rl.transforms import standard_transforms
+from plume_rl.transforms import stack_kwargs, standard_transforms
 
 __all__ = [
     "BestByValidation",
@@ -72,11 +72,13 @@ def training_env(
     device: str = "cpu",
     history: int = 0,
     window: int = 5,
+    extra_features: tuple[str, ...] = (),
     overrides: Mapping[str, Any] | None = None,
 ) -> EnvBase:
     """The batched training env with the standard observation stack (``history`` (o, a) pairs for MLPs).
 
-    A tuple of scenarios builds a :class:`~plume_rl.envs.mixture.ScenarioMixtureEnv` (domain randomisation).
+    ``extra_features`` are appended to the observation (:data:`~plume_rl.transforms.EXTRA_FEATURES`). A tuple of
+    scenarios builds a :class:`~plume_rl.envs.mixture.ScenarioMixtureEnv` (domain randomisation).
     """
     base = make_env(
         list(scenario) if isinstance(scenario, tuple) else scenario,
@@ -85,7 +87,7 @@ def training_env(
         device=device,
         **dict(overrides or {}),
     )
-    return standard_transforms(base, history=history, window=window)
+    return standard_transforms(base, **stack_kwargs(history, window, extra_features))
 
 
 def ddpg_networks(
@@ -184,6 +186,7 @@ def expert_data(
     only_successful: bool,
     history: int,
     window: int,
+    extra_features: tuple[str, ...] = (),
     overrides: Mapping[str, Any] | None = None,
 ) -> TensorDictBase:
     """The expert's demonstrations as an in-memory TensorDict ``[N]`` of ``keys``, on ``env``'s device.
@@ -194,7 +197,8 @@ def expert_data(
     Episodes are contiguous.
 
     Raises:
-        ValueError: If the demonstrations were recorded with another observation stack (``history``, ``window``).
+        ValueError: If the demonstrations were recorded with another observation stack (``history``, ``window``,
+            ``extra_features``).
     """
     if demos is None:
         demos = collect_to
@@ -209,15 +213,18 @@ def expert_data(
                 only_successful=only_successful,
                 history=history,
                 window=window,
+                extra_features=extra_features,
                 overrides=dict(overrides or {}),
                 expert_name=expert,
             )
     data, meta = read_demonstrations(demos)
     tf = meta["transforms"]
-    if tf["history"] != history or tf["window"] != window:
+    recorded = (tf["history"], tf["window"], list(tf.get("extra_features", [])))
+    if recorded != (history, window, list(extra_features)):
         raise ValueError(
-            f"pretrain.demos {demos}: recorded with history={tf['history']}, window={tf['window']}; the "
-            f"recipe uses history={history}, window={window}"
+            f"pretrain.demos {demos}: recorded with history={recorded[0]}, window={recorded[1]}, "
+            f"extra_features={recorded[2]}; the recipe uses history={history}, window={window}, "
+            f"extra_features={list(extra_features)}"
         )
     data = data.to_tensordict().to(env.device)
     out = TensorDict({}, batch_size=data.batch_size, device=env.device)
@@ -265,13 +272,14 @@ def validation_success(
     num_envs: int,
     device: str = "cpu",
     overrides: Mapping[str, Any] | None = None,
+    extra_features: tuple[str, ...] = (),
 ) -> float:
     """The success rate of ``actor`` (deterministic) on ``episodes`` evaluation episodes of ``seed``.
 
     Recipes call it on the validation seed, never on the test seed, so that choosing a policy by it does not look at
     the test episodes.
     """
-    spec = PolicySpec("interim", {"history": history, "window": window}, lambda _env: actor)
+    spec = PolicySpec("interim", stack_kwargs(history, window, extra_features), lambda _env: actor)
     report = evaluate(
         spec, scenario, episodes=episodes, seed=seed, num_envs=num_envs, device=device, overrides=dict(overrides or {})
     )
@@ -429,6 +437,7 @@ def save_and_evaluate(
     builder_kwargs: Mapping[str, Any],
     history: int,
     window: int,
+    extra_features: tuple[str, ...] = (),
     metadata: Mapping[str, Mapping[str, Any]],
     scenario: str,
     episodes: int,
@@ -446,6 +455,7 @@ def save_and_evaluate(
         builder_kwargs: Its arguments.
         history: The observation stack the actor reads.
         window: The course window of that stack.
+        extra_features: The stack's extra observation features.
         metadata: File name → metadata recorded in that policy file.
         scenario: The evaluation scenario.
         episodes: Evaluation episodes (the protocol's test episodes of ``seed``).
@@ -465,7 +475,7 @@ def save_and_evaluate(
                 actor,
                 builder=builder,
                 builder_kwargs=kwargs,
-                transforms={"history": history, "window": window},
+                transforms=stack_kwargs(history, window, extra_features),
                 metadata=dict(metadata.get(file_name, {})),
             )
     report = evaluate(

@@ -58,6 +58,7 @@ class WorkerEnv:
         device: Torch device.
         history: ``(o, a)`` pairs in the observation stack (MLP recipes).
         window: Steps of the detection window.
+        extra_features: Optional observation features (:data:`~plume_rl.transforms.EXTRA_FEATURES`).
         overrides: Scenario overrides of the training env.
         primers: The ``TensorDictPrimer`` transforms of the recurrent networks (:func:`plume_rl.modules.make_primers`).
     """
@@ -68,6 +69,7 @@ class WorkerEnv:
     device: str = "cpu"
     history: int = 0
     window: int = 5
+    extra_features: tuple[str, ...] = ()
     overrides: Mapping[str, Any] | None = None
     primers: tuple[Transform, ...] = ()
 
@@ -80,6 +82,7 @@ class WorkerEnv:
             device=self.device,
             history=self.history,
             window=self.window,
+            extra_features=self.extra_features,
             overrides=self.overrides,
         )
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from plume_rl.config import RangeError, check
+from plume_rl.transforms.observation import check_extra_features
 
 __all__ = [
     "COLLECTOR_BACKENDS",
@@ -40,6 +41,9 @@ class EnvConfig:
         num_envs: Parallel vehicles ``B``.
         history: ``(o, a)`` pairs in the ``history`` entry (the memoryless DDPG's input); 0 for none.
         window: Steps over which the course feature is measured.
+        extra_features: Optional observation features appended to ``observation``, beyond the paper's
+            (:data:`~plume_rl.transforms.EXTRA_FEATURES`: ``ever_detected``), in the training env, the
+            demonstrations, validation, the policy file and the final evaluation alike.
         overrides: Scenario values to replace, e.g. ``{max_steps: 300}``.
         train_reward: Rewards of the training env only, e.g. ``{detection: 0.1}``: keys of the scenario's
             ``reward:`` section (eq. 28). The expert's demonstrations are collected with them too; every evaluation
@@ -60,6 +64,7 @@ class EnvConfig:
     num_envs: int = 16
     history: int = 0
     window: int = 5
+    extra_features: tuple[str, ...] = ()
     overrides: dict[str, Any] = field(default_factory=dict)
     train_reward: dict[str, float] = field(default_factory=dict)
     vehicles_per_plume: int = 1
@@ -82,6 +87,10 @@ class EnvConfig:
             )
         check("history", self.history, ge=0)
         check("window", self.window, gt=0)
+        try:
+            check_extra_features(self.extra_features)
+        except ValueError as err:
+            raise RangeError(str(err), "extra_features") from None
         known = ("detection", "no_detection", "found", "lost", "out")
         for key, value in self.train_reward.items():
             if key not in known:

@@ -7,10 +7,15 @@ flow velocity, the vehicle's course over the last period, the time since the las
 :class:`ObservationActionHistory` exposes the last ``k`` ``(o, a)`` pairs for memoryless policies (the paper's DDPG
 baseline).
 
+Optional features (:data:`EXTRA_FEATURES`) go beyond the paper's observable state; a recipe asks for them with
+``env.extra_features``, and they are appended after the standard ones.
+
 Both transforms are stateful; they keep their state per batch row and refresh only the rows a partial reset names.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -27,10 +32,14 @@ from torchrl.envs import (
 )
 
 __all__ = [
+    "EXTRA_FEATURES",
     "OBSERVATION_FEATURES",
     "ObservationActionHistory",
     "PlumeFeatures",
+    "check_extra_features",
     "feature_scales",
+    "observation_features",
+    "stack_kwargs",
     "standard_transforms",
 ]
 
@@ -43,6 +52,33 @@ OBSERVATION_FEATURES: tuple[tuple[str, int], ...] = (
     ("log_concentration", 1),  # log(1 + c / threshold)
     ("detection", 1),  # 1.0 above threshold
 )
+
+#: Optional features, not in the paper's observable state, with their widths; appended in the order asked for.
+EXTRA_FEATURES: dict[str, int] = {
+    # 1.0 once the vehicle has detected the plume in this episode: before it, time_since_detection counts from the
+    # start, so a vehicle still searching and one that has just lost the plume read the same otherwise
+    "ever_detected": 1,
+}
+
+
+def check_extra_features(extra_features: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """The names as a tuple, each known (:data:`EXTRA_FEATURES`) and given once.
+
+    Raises:
+        ValueError: Naming the first unknown or repeated feature.
+    """
+    names = tuple(extra_features)
+    for i, name in enumerate(names):
+        if name not in EXTRA_FEATURES:
+            raise ValueError(f"extra_features: unknown feature {name!r}; known: {sorted(EXTRA_FEATURES)}")
+        if name in names[:i]:
+            raise ValueError(f"extra_features: {name!r} is given twice")
+    return names
+
+
+def observation_features(extra_features: tuple[str, ...] | list[str] = ()) -> tuple[tuple[str, int], ...]:
+    """The entries of the ``observation`` vector with their widths: :data:`OBSERVATION_FEATURES`, then the extras."""
+    return OBSERVATION_FEATURES + tuple((k, EXTRA_FEATURES[k]) for k in check_extra_features(extra_features))
 
 
 def _reset_mask(transform: Transform, tensordict: TensorDictBase | None, batch: int) -> torch.Tensor | None:
@@ -59,27 +95,32 @@ class PlumeFeatures(Transform):
 
     Writes ``course`` ``(B, 2)`` (unit vector of the displacement over the last ``window`` steps, zero before the
     vehicle has moved), ``time_since_detection`` ``(B, 1)`` (s; 0 at reset), ``last_action`` ``(B, 2)`` (``cos``,
-    ``sin`` of the heading held during the last step) and ``log_concentration`` ``(B, 1)`` (``log(1 + c/threshold)``).
+    ``sin`` of the heading held during the last step) and ``log_concentration`` ``(B, 1)`` (``log(1 + c/threshold)``);
+    and each of ``extra_features`` asked for: ``ever_detected`` ``(B, 1)`` (1.0 from the first detection of the
+    episode on, the reset's own reading included).
 
     Args:
         threshold: Detection threshold used to scale the concentration (concentration units).
         window: Steps over which the course is measured.
+        extra_features: Names from :data:`EXTRA_FEATURES` to write as well.
     """
 
-    def __init__(self, threshold: float, window: int = 5) -> None:
+    def __init__(self, threshold: float, window: int = 5, extra_features: tuple[str, ...] | list[str] = ()) -> None:
         if window < 1:
             raise ValueError(f"PlumeFeatures.window must be >= 1, got {window}")
         if threshold <= 0:
             raise ValueError(f"PlumeFeatures.threshold must be > 0, got {threshold}")
+        self.extra_features = check_extra_features(extra_features)
         super().__init__(
             in_keys=["position", "heading", "detection", "time", "concentration"],
-            out_keys=["course", "time_since_detection", "last_action", "log_concentration"],
+            out_keys=["course", "time_since_detection", "last_action", "log_concentration", *self.extra_features],
         )
         self.threshold = threshold
         self.window = window
         self._track: torch.Tensor | None = None  # (B, window + 1, 2) past positions, oldest first
         self._since: torch.Tensor | None = None  # (B, 1) s
         self._last_time: torch.Tensor | None = None  # (B, 1) s
+        self._ever: torch.Tensor | None = None  # (B, 1) 1.0 once detected this episode
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
         disp = self._track[:, -1] - self._track[:, 0]
@@ -90,6 +131,8 @@ class PlumeFeatures(Transform):
         td.set("time_since_detection", self._since.clone())
         td.set("last_action", torch.cat([heading.cos(), heading.sin()], dim=-1))
         td.set("log_concentration", torch.log1p(td.get("concentration") / self.threshold))
+        if "ever_detected" in self.extra_features:
+            td.set("ever_detected", self._ever.clone())
         return td
 
     def _reset(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -97,14 +140,17 @@ class PlumeFeatures(Transform):
         b = pos.shape[0]
         mask = _reset_mask(self, tensordict, b)
         track = pos.unsqueeze(1).expand(b, self.window + 1, 2)
+        ever = (tensordict_reset.get("detection") > 0.5).to(t.dtype)
         if self._track is None or self._track.shape[0] != b or mask is None:
             self._track = track.clone()
             self._since = torch.zeros_like(t)
             self._last_time = t.clone()
+            self._ever = ever
         else:
             self._track = torch.where(mask.view(b, 1, 1), track, self._track)
             self._since = torch.where(mask.view(b, 1), torch.zeros_like(t), self._since)
             self._last_time = torch.where(mask.view(b, 1), t, self._last_time)
+            self._ever = torch.where(mask.view(b, 1), ever, self._ever)
         return self._write(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -113,19 +159,21 @@ class PlumeFeatures(Transform):
         self._track = torch.cat([self._track[:, 1:], pos.unsqueeze(1)], dim=1)
         self._since = torch.where(detected, torch.zeros_like(t), self._since + (t - self._last_time))
         self._last_time = t.clone()
+        self._ever = torch.maximum(self._ever, detected.to(t.dtype))
         return self._write(next_tensordict)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         raise RuntimeError("PlumeFeatures is stateful: use it inside a TransformedEnv, not on stored data")
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        """Adds the four feature entries."""
+        """Adds the four feature entries and the extras."""
         batch, dev = observation_spec.shape, observation_spec.device
         for key, width in (
             ("course", 2),
             ("time_since_detection", 1),
             ("last_action", 2),
             ("log_concentration", 1),
+            *((k, EXTRA_FEATURES[k]) for k in self.extra_features),
         ):
             observation_spec[key] = Unbounded(shape=(*batch, width), dtype=torch.float32, device=dev)
         return observation_spec
@@ -193,19 +241,37 @@ class ObservationActionHistory(Transform):
         return observation_spec
 
 
-def feature_scales(flow_speed: float, lost_after: float, device: torch.device | str = "cpu") -> torch.Tensor:
+def feature_scales(
+    flow_speed: float,
+    lost_after: float,
+    device: torch.device | str = "cpu",
+    extra_features: tuple[str, ...] | list[str] = (),
+) -> torch.Tensor:
     """Physical scales that bring each entry of the standard observation vector to order one.
 
     Args:
         flow_speed: Typical flow speed (m/s).
         lost_after: The scenario's lost timeout (s).
         device: Device of the result.
+        extra_features: The extras appended to the vector (:data:`EXTRA_FEATURES`; each is of order one already).
 
     Returns:
-        Scales, shape ``(9,)``, in the order of :data:`OBSERVATION_FEATURES`.
+        Scales, shape ``(9 + extras,)``, in the order of :func:`observation_features`.
     """
     speed = max(flow_speed, 1e-3)
-    return torch.tensor([speed, speed, 1.0, 1.0, lost_after, 1.0, 1.0, 1.0, 1.0], device=device)
+    extra = [1.0] * sum(EXTRA_FEATURES[k] for k in check_extra_features(extra_features))
+    return torch.tensor([speed, speed, 1.0, 1.0, lost_after, 1.0, 1.0, 1.0, 1.0, *extra], device=device)
+
+
+def stack_kwargs(history: int, window: int, extra_features: tuple[str, ...] | list[str] = ()) -> dict[str, Any]:
+    """The keyword arguments of :func:`standard_transforms` for a stack, as policy files and demonstrations record them.
+
+    ``extra_features`` (a list) is there only when there are any, so files of the standard stack stay as they were.
+    """
+    out: dict[str, Any] = {"history": history, "window": window}
+    if extra_features:
+        out["extra_features"] = list(check_extra_features(extra_features))
+    return out
 
 
 def standard_transforms(
@@ -214,34 +280,39 @@ def standard_transforms(
     history: int = 0,
     window: int = 5,
     normalize: bool = True,
+    extra_features: tuple[str, ...] | list[str] = (),
 ) -> TransformedEnv:
     """Wraps a :class:`~plume_rl.envs.PlumeTracingEnv` in the standard observation stack.
 
     The stack is :class:`PlumeFeatures` → ``CatTensors`` into ``observation`` (:data:`OBSERVATION_FEATURES`, 9
-    entries, the raw keys are kept) → ``ObservationNorm`` with fixed physical scales (:func:`feature_scales`; no data
-    needed, identical across runs) → optionally :class:`ObservationActionHistory` → ``InitTracker`` (``is_init``,
-    needed by recurrent policies) → ``RewardSum`` (``episode_reward``).
+    entries, then ``extra_features``; the raw keys are kept) → ``ObservationNorm`` with fixed physical scales
+    (:func:`feature_scales`; no data needed, identical across runs) → optionally :class:`ObservationActionHistory` →
+    ``InitTracker`` (``is_init``, needed by recurrent policies) → ``RewardSum`` (``episode_reward``).
 
     Args:
         env: The base env.
         history: Number of ``(o, a)`` pairs in ``history`` (0: no history entry).
         window: Steps over which the course is measured.
         normalize: Apply the fixed physical scaling to ``observation``.
+        extra_features: Optional features appended to ``observation`` (:data:`EXTRA_FEATURES`).
 
     Returns:
         The transformed env.
     """
     sc = env.scenario
+    extra = check_extra_features(extra_features)
     transforms: list[Transform] = [
-        PlumeFeatures(threshold=max(sc.sensor.threshold, 1e-12), window=window),
-        CatTensors(in_keys=[k for k, _ in OBSERVATION_FEATURES], out_key="observation", del_keys=False, sort=False),
+        PlumeFeatures(threshold=max(sc.sensor.threshold, 1e-12), window=window, extra_features=extra),
+        CatTensors([k for k, _ in observation_features(extra)], out_key="observation", del_keys=False, sort=False),
     ]
     if normalize:
         rows = getattr(env, "row_scenarios", None)  # a scenario mixture: each row is scaled by its own scenario
         if rows is None:
-            scale = feature_scales(sc.flow.speed, sc.lost_after, device=env.device)
+            scale = feature_scales(sc.flow.speed, sc.lost_after, device=env.device, extra_features=extra)
         else:
-            scale = torch.stack([feature_scales(r.flow.speed, r.lost_after, device=env.device) for r in rows])
+            scale = torch.stack(
+                [feature_scales(r.flow.speed, r.lost_after, device=env.device, extra_features=extra) for r in rows]
+            )
         transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=1.0 / scale, in_keys=["observation"]))
     if history:
         transforms.append(ObservationActionHistory(history))
