@@ -97,6 +97,7 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> 
         history=cfg.env.history,
         window=cfg.env.window,
         extra_features=cfg.env.extra_features,
+        privileged=cfg.model.privileged_critic,
         overrides=cfg.env.training_overrides(),
     )
     actor, critic, _, _ = ddpg_networks(env, recurrent=cfg.recurrent, **dataclasses.asdict(cfg.model))

@@ -23,20 +23,11 @@ from torchrl.collectors import Collector
 
 from plume_rl.policies.registry import resolve_policy
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes
-from plume_rl.training.blocks import (
-    BestByValidation,
-    ddpg_networks,
-    expert_data,
-    exploration_module,
-    final_actors,
-    save_and_evaluate,
-    seed_everything,
-    set_aside_finals,
-    stored_keys,
-)
+from plume_rl.training.blocks import ddpg_networks, expert_data, exploration_module, seed_everything, stored_keys
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
+from plume_rl.training.finals import BestByValidation, final_actors, save_and_evaluate, set_aside_finals
 from plume_rl.training.replay import (
     TrajectoryIds,
     make_replay_buffer,
@@ -65,6 +56,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         history=cfg.env.history,
         window=cfg.env.window,
         extra_features=cfg.env.extra_features,
+        privileged=cfg.model.privileged_critic,  # the source offset, for an asymmetric critic (training env only)
         overrides=cfg.env.training_overrides(),
     )  # picklable: each collector worker builds its own copy of it
     env = env_recipe.build()

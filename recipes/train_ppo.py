@@ -30,17 +30,10 @@ from torchrl.modules import set_recurrent_mode
 
 from plume_rl.modules import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes
-from plume_rl.training.blocks import (
-    BestByValidation,
-    expert_data,
-    final_actors,
-    save_and_evaluate,
-    seed_everything,
-    set_aside_finals,
-    stored_keys,
-)
+from plume_rl.training.blocks import expert_data, seed_everything, stored_keys
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
+from plume_rl.training.finals import BestByValidation, final_actors, save_and_evaluate, set_aside_finals
 from plume_rl.training.losses import ppo_loss
 from plume_rl.training.recipe import RecipeConfig
 from plume_rl.viz.figures import plot_learning_curve

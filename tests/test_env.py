@@ -309,3 +309,18 @@ def test_extra_features_reject_unknown_and_repeated_names():
         standard_transforms(env, extra_features=["ever_detcted"])
     with pytest.raises(ValueError, match="'ever_detected' is given twice"):
         standard_transforms(env, extra_features=["ever_detected", "ever_detected"])
+
+
+def test_source_offset_is_the_source_seen_from_the_vehicle_at_every_step_and_reset():
+    from plume_rl.transforms import SourceOffset
+
+    env = standard_transforms(plume_rl.make_env("paper", 4, seed=2, max_steps=15, plume={"spin_up": 20.0}))
+    env.append_transform(SourceOffset(scale=50.0))
+    check_env_specs(env, seed=0)
+    ro = env.rollout(40, RandomHeadingPolicy(seed=0), break_when_any_done=False)
+    for td in (ro, ro["next"]):
+        torch.testing.assert_close(td["source_offset"], (td["truth", "source"] - td["position"]) / 50.0)
+    # the episodes restarted (new sources) within the rollout, and the offset followed them
+    assert (ro["is_init"][:, 1:]).any() and ro["truth", "source"].unique(dim=1).shape[1] > 1
+    with pytest.raises(ValueError, match="scale must be > 0"):
+        SourceOffset(scale=0.0)

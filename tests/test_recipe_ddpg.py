@@ -6,8 +6,8 @@ import json
 import pytest
 import torch
 
-import plume_rl.training.blocks
 import plume_rl.training.collection
+import plume_rl.training.finals
 import plume_rl.training.replay
 from plume_rl.cli import main
 from plume_rl.demos import TRAJ_KEY
@@ -84,7 +84,7 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
         validated.append(torch.cat([v.detach().flatten() for v in actor.state_dict().values()]))
         return [0.75, 0.25][len(validated) - 1] if len(validated) <= 2 else 0.5
 
-    monkeypatch.setattr(plume_rl.training.blocks, "validation_success", scoring)
+    monkeypatch.setattr(plume_rl.training.finals, "validation_success", scoring)
     over = [*TINY, "replay.slice_len=8", "pretrain.episodes=8", "pretrain.bc_steps=300", "pretrain.critic_steps=10"]
     over += ["pretrain.expert_frames=256", "pretrain.only_successful=false", "pretrain.num_envs=4"]
     over += ["pretrain.dagger_rounds=1", "pretrain.dagger_frames=64", "pretrain.dagger_bc_steps=5"]
@@ -271,13 +271,13 @@ def test_fused_plume_loops_run_in_training_only(tmp_path, monkeypatch):
 
     monkeypatch.setattr(fused, "advance_on_grid_fused", counting)
     evaluated = []  # the scenario overrides of every evaluation
-    real_evaluate = plume_rl.training.blocks.evaluate
+    real_evaluate = plume_rl.training.finals.evaluate
 
     def recording(*args, overrides=None, **kwargs):
         evaluated.append((len(calls), overrides))
         return real_evaluate(*args, overrides=overrides, **kwargs)
 
-    monkeypatch.setattr(plume_rl.training.blocks, "evaluate", recording)
+    monkeypatch.setattr(plume_rl.training.finals, "evaluate", recording)
     run_dir, _ = train("ddpg", [*TINY, "scenario=paper", "env.history=2", "env.fused=true"], root=tmp_path)
     _outputs_ok(run_dir)
     # the training env stepped the fused loops; the final evaluation ran the scenario's own kernels
@@ -310,3 +310,26 @@ def test_extra_features_reach_the_training_env_demonstrations_policy_file_and_ev
     # demonstrations recorded with another stack are refused, naming the difference
     with pytest.raises(ValueError, match=r"extra_features=\['ever_detected'\]; the recipe uses .*extra_features=\[\]"):
         train("ddpg", [*TINY, "env.history=2", f"pretrain.demos={run_dir / 'demos'}"], root=tmp_path / "again")
+
+
+def test_privileged_critic_reads_the_source_offset_in_training_only(tmp_path, monkeypatch):
+    buffers = []
+
+    def recording(*args, **kwargs):
+        buffers.append(make_replay_buffer(*args, **kwargs))
+        return buffers[-1]
+
+    monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
+    run_dir, _ = train("ddpg", [*TINY, "env.history=2", "model.privileged_critic=true"], root=tmp_path)
+    # the buffer holds the offset, now and next, in units of half the region (steady: 100 m): of order one
+    stored = buffers[0][:]
+    for key in ("source_offset", ("next", "source_offset")):
+        offset = stored[key]
+        assert offset.shape[-1] == 2 and 0 < offset.abs().max() <= 2.0 and offset.std(0).min() > 0
+    # the critic reads observation (9) + history (2 x 10) + offset (2) + action (1); the actor and its policy file
+    # read the observation and history only, and the evaluation (no offset in its env) runs it
+    learner = Checkpointer(run_dir).load_last()["modules"]["learner"]
+    assert learner["critic.heads.0.module.0.module.0.0.weight"].shape[-1] == 9 + 20 + 2 + 1
+    policy_file = torch.load(run_dir / "policy.pt", weights_only=False)
+    assert policy_file["builder_kwargs"]["in_key"] == ["observation", "history"]
+    _outputs_ok(run_dir)

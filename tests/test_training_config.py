@@ -117,11 +117,19 @@ def test_recipe_paths_resolve_from_the_recipe_folder(tmp_path):
         ("lstm_ddpg", "env.history=2", "env.history"),
         ("lstm_ddpg", "optim.ppo_epochs=2", "optim.ppo_epochs"),
         ("lstm_ddpg", "replay.n_steps=3", "replay.n_steps"),
+        ("lstm_ddpg", "model.privileged_critic=true", "model.privileged_critic"),
+        ("ppo", "model.privileged_critic=true", "model.privileged_critic"),
     ],
 )
 def test_a_key_the_algorithm_does_not_use_is_an_error(recipe, override, key):
     with pytest.raises(ConfigError, match=rf"'{key}' in .*not used by algorithm"):
         load_recipe(recipe, [override])
+
+
+def test_a_privileged_critic_takes_no_demonstrations():
+    assert load_recipe("ddpg", ["model.privileged_critic=true"]).model.privileged_critic
+    with pytest.raises(ConfigError, match=r"'model.privileged_critic' in .*demonstrations carry no source offset"):
+        load_recipe("ddpg", ["model.privileged_critic=true", "pretrain.episodes=10"])
 
 
 def test_shared_plumes_are_for_the_training_env_only():

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-import plume_rl.training.blocks
-from plume_rl.training.blocks import BestByValidation, final_actors
+import plume_rl.training.finals
+from plume_rl.training.finals import BestByValidation, final_actors
 from plume_rl.training.recipe import load_recipe
 
 
@@ -29,7 +29,7 @@ def scores(monkeypatch):
         calls.append((_tag(actor), seed, episodes))
         return table[(_tag(actor), seed)]
 
-    monkeypatch.setattr(plume_rl.training.blocks, "validation_success", scoring)
+    monkeypatch.setattr(plume_rl.training.finals, "validation_success", scoring)
     return table, calls
 
 

@@ -1,4 +1,4 @@
-"""The building blocks every recipe script calls: seeds, the training env, exploration, expert data, the final save.
+"""The building blocks every recipe script calls: seeds, the training env, networks, exploration, expert data.
 
 Each block takes plain values (never the recipe's config object), so a script outside ``recipes/`` can call them
 too. The recipe scripts (``recipes/train_ddpg.py``, ``recipes/train_ppo.py``) are flat sequences of these calls.
@@ -6,8 +6,6 @@ too. The recipe scripts (``recipes/train_ddpg.py``, ``recipes/train_ppo.py``) ar
 
 from __future__ import annotations
 
-import copy
-import os
 import random
 from collections.abc import Mapping
 from pathlib import Path
@@ -23,7 +21,7 @@ from torchrl.envs import EnvBase
 
 from plume_rl.demos import collect_demonstrations, read_demonstrations
 from plume_rl.envs import make_env
-from plume_rl.evaluation import EvaluationReport, check_training_seed, evaluate, write_report
+from plume_rl.evaluation import check_training_seed
 from plume_rl.modules import (
     PlumeEpsilonGreedy,
     QCritic,
@@ -35,22 +33,16 @@ from plume_rl.modules import (
     ou_exploration,
     q_critic,
 )
-from plume_rl.policies.policy_file import save_policy
-from plume_rl.policies.registry import PolicySpec, resolve_policy
+from plume_rl.policies.registry import resolve_policy
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
-from plume_rl.transforms import stack_kwargs, standard_transforms
+from plume_rl.transforms import SOURCE_OFFSET_KEY, SourceOffset, stack_kwargs, standard_transforms
 
 __all__ = [
-    "BestByValidation",
     "ddpg_networks",
-    "final_actors",
-    "set_aside_finals",
-    "stored_keys",
-    "validation_success",
     "exploration_module",
     "expert_data",
-    "save_and_evaluate",
     "seed_everything",
+    "stored_keys",
     "training_env",
 ]
 
@@ -73,12 +65,15 @@ def training_env(
     history: int = 0,
     window: int = 5,
     extra_features: tuple[str, ...] = (),
+    privileged: bool = False,
     overrides: Mapping[str, Any] | None = None,
 ) -> EnvBase:
     """The batched training env with the standard observation stack (``history`` (o, a) pairs for MLPs).
 
-    ``extra_features`` are appended to the observation (:data:`~plume_rl.transforms.EXTRA_FEATURES`). A tuple of
-    scenarios builds a :class:`~plume_rl.envs.mixture.ScenarioMixtureEnv` (domain randomisation).
+    ``extra_features`` are appended to the observation (:data:`~plume_rl.transforms.EXTRA_FEATURES`). With
+    ``privileged`` the env also writes the source's offset from the vehicle in units of half the region's larger side
+    (:class:`~plume_rl.transforms.SourceOffset`), for an asymmetric critic. A tuple of scenarios builds a
+    :class:`~plume_rl.envs.mixture.ScenarioMixtureEnv` (domain randomisation).
     """
     base = make_env(
         list(scenario) if isinstance(scenario, tuple) else scenario,
@@ -87,7 +82,11 @@ def training_env(
         device=device,
         **dict(overrides or {}),
     )
-    return standard_transforms(base, **stack_kwargs(history, window, extra_features))
+    env = standard_transforms(base, **stack_kwargs(history, window, extra_features))
+    if privileged:
+        x0, x1, y0, y1 = base.scenario.region
+        env.append_transform(SourceOffset(scale=max(x1 - x0, y1 - y0) / 2))
+    return env
 
 
 def ddpg_networks(
@@ -102,12 +101,14 @@ def ddpg_networks(
     num_q: int = 2,
     layer_norm: bool = False,
     frame: str = "absolute",
+    privileged_critic: bool = False,
     device: str = "cpu",
 ) -> tuple[torch.nn.Module, QCritic, str, dict[str, Any]]:
     """The deterministic actor and the Q critic of the DDPG / TD3 recipes, with their primers appended to ``env``.
 
     The MLP networks read ``observation`` (plus ``history`` when the env has it); the LSTM actor (the paper's two
-    layers and a head) and the critic's LSTM trunk read ``observation``.
+    layers and a head) and the critic's LSTM trunk read ``observation``. With ``privileged_critic`` the MLP critic
+    also reads :data:`~plume_rl.transforms.SOURCE_OFFSET_KEY` (build ``env`` with ``training_env(privileged=True)``).
 
     Returns:
         ``(actor, critic, builder, actor_kwargs)``: the policy-file builder (``module:function``) and its arguments.
@@ -120,9 +121,17 @@ def ddpg_networks(
     else:
         kwargs = dict(obs_dim=obs_dim, in_key=in_key, hidden=list(hidden), frame=frame)
         actor, builder = mlp_actor(**kwargs), "plume_rl.modules:mlp_actor"
+    critic_key, critic_dim = in_key, obs_dim
+    if privileged_critic:
+        if recurrent:
+            raise ValueError("privileged_critic: only the MLP critic reads the source offset")
+        if SOURCE_OFFSET_KEY not in env.observation_spec.keys():
+            raise ValueError(f"privileged_critic: the env has no {SOURCE_OFFSET_KEY!r}: training_env(privileged=True)")
+        critic_key = [*([in_key] if isinstance(in_key, str) else in_key), SOURCE_OFFSET_KEY]
+        critic_dim = input_dim(env, critic_key)
     critic = q_critic(
-        obs_dim,
-        in_key=in_key,
+        critic_dim,
+        in_key=critic_key,
         recurrent=recurrent,
         hidden_size=lstm_hidden,
         num_layers=critic_layers,
@@ -259,234 +268,3 @@ def stored_keys(env: EnvBase, *readers: torch.nn.Module) -> list[NestedKey]:
     nxt = [("next", k) if isinstance(k, str) else ("next", *k) for k in obs]
     flags = [("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated")]
     return [*obs, "action", *nxt, *flags, TRAJ_KEY]
-
-
-def validation_success(
-    actor: torch.nn.Module,
-    *,
-    history: int,
-    window: int,
-    scenario: str,
-    episodes: int,
-    seed: int,
-    num_envs: int,
-    device: str = "cpu",
-    overrides: Mapping[str, Any] | None = None,
-    extra_features: tuple[str, ...] = (),
-) -> float:
-    """The success rate of ``actor`` (deterministic) on ``episodes`` evaluation episodes of ``seed``.
-
-    Recipes call it on the validation seed, never on the test seed, so that choosing a policy by it does not look at
-    the test episodes.
-    """
-    spec = PolicySpec("interim", stack_kwargs(history, window, extra_features), lambda _env: actor)
-    report = evaluate(
-        spec, scenario, episodes=episodes, seed=seed, num_envs=num_envs, device=device, overrides=dict(overrides or {})
-    )
-    return float(report.summary["success_rate"])
-
-
-class BestByValidation(torch.nn.Module):
-    """Scores actors on validation episodes and keeps copies of the best ones so far (``eval.keep_best``).
-
-    It keeps the ``finalists`` best actors by validation success (ties go to the later actor, which displaces the
-    earliest of the tied ones). :meth:`final_choice` scores them again on fresh episodes and makes the best of those
-    :attr:`best`: with every good candidate at 98.5-99 % on 200 episodes (about one point of binomial noise), the
-    first validation alone cannot tell them apart. It is a module: its ``state_dict`` (the kept actors and their
-    scores) goes into the checkpoint. The keyword arguments are those of :func:`validation_success`.
-
-    Args:
-        actor: The actor being trained (copied, never trained here).
-        finalists: Actors kept (``>= 1``).
-        **validation: The validation episodes, as :func:`validation_success` takes them.
-    """
-
-    def __init__(self, actor: torch.nn.Module, *, finalists: int = 1, **validation: Any) -> None:
-        super().__init__()
-        if finalists < 1:
-            raise ValueError(f"finalists must be >= 1, got {finalists}")
-        self.kept = torch.nn.ModuleList(copy.deepcopy(actor).requires_grad_(False) for _ in range(finalists))
-        # bookkeeping on the CPU whatever the actor's device
-        self.register_buffer("scores", torch.full((finalists,), -1.0, dtype=torch.float64, device="cpu"))
-        self.register_buffer("order", torch.full((finalists,), -1, dtype=torch.int64, device="cpu"))  # -1: empty
-        self.register_buffer("chosen", torch.tensor(-1, device="cpu"))  # set by final_choice
-        self._validation = validation
-        self._register_load_state_dict_pre_hook(self._from_single_best)
-
-    def _from_single_best(self, state: dict, prefix: str, *_: Any) -> None:
-        """Reads a checkpoint of the keeper before finalists (``best.*``, ``score``) into slot 0 (``--resume``)."""
-        if f"{prefix}score" not in state:
-            return
-        score = float(state.pop(f"{prefix}score"))
-        for key in [k for k in state if k.startswith(f"{prefix}best.")]:
-            state[f"{prefix}kept.0.{key[len(prefix) + 5 :]}"] = state.pop(key)
-        for i in range(1, len(self.kept)):  # the other slots stay empty
-            for name, value in self.kept[i].state_dict().items():
-                state[f"{prefix}kept.{i}.{name}"] = value
-        scores, order = torch.full_like(self.scores, -1.0), torch.full_like(self.order, -1)
-        scores[0], order[0] = score, 0 if score >= 0 else -1
-        state.update(
-            {f"{prefix}scores": scores, f"{prefix}order": order, f"{prefix}chosen": self.chosen.new_tensor(-1)}
-        )
-
-    def _ranking(self) -> list[tuple[float, int]]:
-        """``(validation score, arrival)`` of every slot; an empty slot ranks ``(-1, -1)``, below any actor."""
-        return [(float(s), int(o)) for s, o in zip(self.scores, self.order, strict=True)]
-
-    def _best_index(self) -> int:
-        """The kept slot with the best validation score (ties: the later arrival); a chosen finalist wins."""
-        if int(self.chosen) >= 0:
-            return int(self.chosen)
-        keys = self._ranking()
-        return max(range(len(keys)), key=keys.__getitem__)
-
-    @property
-    def best(self) -> torch.nn.Module:
-        """The best actor so far (a copy, never trained)."""
-        return self.kept[self._best_index()]
-
-    @property
-    def best_success(self) -> float | None:
-        """The (first) validation success of :attr:`best`, ``None`` before the first evaluation."""
-        score = round(float(self.scores[self._best_index()]), 6)
-        return score if score >= 0 else None
-
-    def forward(self, actor: torch.nn.Module) -> float:
-        """The success rate of ``actor`` on the validation episodes; keeps ``actor`` if it is among the best."""
-        success = validation_success(actor, **self._validation)
-        keys = self._ranking()
-        slot = min(range(len(keys)), key=keys.__getitem__)  # an empty slot, else the worst (ties: the earliest)
-        if success >= keys[slot][0]:
-            self.kept[slot].load_state_dict(actor.state_dict())
-            self.scores[slot] = success
-            self.order[slot] = int(self.order.max()) + 1
-            self.chosen.fill_(-1)
-        return success
-
-    def final_choice(self, **episodes: Any) -> list[dict[str, float]]:
-        """Scores every kept actor on other episodes and makes the best of them :attr:`best`.
-
-        Ties go to the better first score, then to the later actor.
-
-        Args:
-            **episodes: What differs from the first validation (``episodes``, ``seed``), as
-                :func:`validation_success` takes it.
-
-        Returns:
-            One row per kept actor, in order of arrival: ``validation`` and ``finalist`` success rates.
-        """
-        filled = sorted((int(o), i) for i, o in enumerate(self.order) if int(o) >= 0)
-        rows, keys = [], {}
-        for _, i in filled:
-            second = validation_success(self.kept[i], **{**self._validation, **episodes})
-            rows.append({"validation": round(float(self.scores[i]), 6), "finalist": second})
-            keys[i] = (second, float(self.scores[i]), int(self.order[i]))
-        if keys:
-            self.chosen.fill_(max(keys, key=keys.__getitem__))
-        return rows
-
-
-def final_actors(
-    keeper: BestByValidation,
-    actor: torch.nn.Module,
-    *,
-    keep_best: bool,
-    finalist_episodes: int,
-    finalist_seed: int,
-) -> tuple[dict[str, torch.nn.Module], dict[str, Any]]:
-    """The actors a run saves, ``policy.pt`` first, and how ``policy.pt`` was chosen.
-
-    Without ``keep_best`` (or without any validation) ``policy.pt`` is the last actor. With it, ``policy.pt`` is the
-    keeper's best and the last actor is ``policy-last.pt``; a keeper with several finalists first scores them all on
-    ``finalist_episodes`` episodes of ``finalist_seed`` (:meth:`BestByValidation.final_choice`).
-
-    Returns:
-        ``(finals, selection)``: file name → actor, and ``selected`` / ``validation_success_rate`` /
-        ``finalists`` (one row per kept actor, when there were several) for the policy file's metadata.
-    """
-    if not keep_best or keeper.best_success is None:
-        return {"policy.pt": actor}, {"selected": "last", "validation_success_rate": None}
-    selection: dict[str, Any] = {"selected": "best validation"}
-    if len(keeper.kept) > 1:
-        selection["finalists"] = keeper.final_choice(episodes=finalist_episodes, seed=finalist_seed)
-        selection["selected"] = "best finalist"
-    selection["validation_success_rate"] = keeper.best_success
-    return {"policy.pt": keeper.best, "policy-last.pt": actor}, selection
-
-
-def set_aside_finals(run_dir: Path, frames: int) -> None:
-    """On resume: moves an earlier finish's ``policy*.pt``, ``eval/`` and ``training.json`` to ``*-step-<frames>``.
-
-    Nothing is overwritten; the resumed run then writes its own final files beside them.
-    """
-    from plume_rl.training.runner import TRAINING_FILE
-
-    for old in sorted(run_dir.glob("policy*.pt")) + [run_dir / "eval", run_dir / TRAINING_FILE]:
-        if old.exists():
-            aside = old.with_name(f"{old.stem}-step-{frames}{old.suffix}")
-            if aside.exists():
-                raise FileExistsError(f"{aside} exists; refusing to overwrite it")
-            os.replace(old, aside)
-
-
-def save_and_evaluate(
-    run_dir: Path,
-    finals: Mapping[str, torch.nn.Module],
-    *,
-    builder: str,
-    builder_kwargs: Mapping[str, Any],
-    history: int,
-    window: int,
-    extra_features: tuple[str, ...] = (),
-    metadata: Mapping[str, Mapping[str, Any]],
-    scenario: str,
-    episodes: int,
-    seed: int,
-    num_envs: int,
-    device: str = "cpu",
-    overrides: Mapping[str, Any] | None = None,
-) -> EvaluationReport:
-    """Saves each final actor as a policy file (never over an existing one), then scores ``policy.pt``.
-
-    Args:
-        run_dir: The run folder.
-        finals: File name (``policy.pt`` first) → actor.
-        builder: The actor's factory, ``module:function`` (see :func:`plume_rl.policies.policy_file.save_policy`).
-        builder_kwargs: Its arguments.
-        history: The observation stack the actor reads.
-        window: The course window of that stack.
-        extra_features: The stack's extra observation features.
-        metadata: File name → metadata recorded in that policy file.
-        scenario: The evaluation scenario.
-        episodes: Evaluation episodes (the protocol's test episodes of ``seed``).
-        seed: Evaluation seed.
-        num_envs: Vehicles per evaluation wave.
-        device: Torch device of the evaluation.
-        overrides: Scenario overrides (the training env's, without training-only rewards).
-
-    Returns:
-        The :class:`~plume_rl.evaluation.EvaluationReport` of ``policy.pt``, also written to ``run_dir/eval``.
-    """
-    kwargs = {k: list(v) if isinstance(v, tuple) else v for k, v in builder_kwargs.items()}
-    for file_name, actor in finals.items():
-        if not (run_dir / file_name).exists():
-            save_policy(
-                run_dir / file_name,
-                actor,
-                builder=builder,
-                builder_kwargs=kwargs,
-                transforms=stack_kwargs(history, window, extra_features),
-                metadata=dict(metadata.get(file_name, {})),
-            )
-    report = evaluate(
-        str(run_dir / "policy.pt"),
-        scenario,
-        episodes=episodes,
-        seed=seed,
-        num_envs=num_envs,
-        device=device,
-        overrides=dict(overrides or {}),
-    )
-    if not (run_dir / "eval").exists():
-        write_report(report, run_dir / "eval")
-    return report

@@ -59,6 +59,7 @@ class WorkerEnv:
         history: ``(o, a)`` pairs in the observation stack (MLP recipes).
         window: Steps of the detection window.
         extra_features: Optional observation features (:data:`~plume_rl.transforms.EXTRA_FEATURES`).
+        privileged: Append :class:`~plume_rl.transforms.SourceOffset` (for an asymmetric critic).
         overrides: Scenario overrides of the training env.
         primers: The ``TensorDictPrimer`` transforms of the recurrent networks (:func:`plume_rl.modules.make_primers`).
     """
@@ -70,6 +71,7 @@ class WorkerEnv:
     history: int = 0
     window: int = 5
     extra_features: tuple[str, ...] = ()
+    privileged: bool = False
     overrides: Mapping[str, Any] | None = None
     primers: tuple[Transform, ...] = ()
 
@@ -83,6 +85,7 @@ class WorkerEnv:
             history=self.history,
             window=self.window,
             extra_features=self.extra_features,
+            privileged=self.privileged,
             overrides=self.overrides,
         )
 

@@ -130,6 +130,7 @@ _DDPG_ONLY = (
     "model.critic_hidden",
     "model.num_q",
     "model.layer_norm",
+    "model.privileged_critic",
     "pretrain.critic_steps",
     "pretrain.expert_frames",
     "pretrain.expert_floor",
@@ -144,7 +145,7 @@ _LSTM_ONLY = ("model.lstm_hidden", "model.actor_layers", "model.critic_layers")
 #: Keys (dotted; a section name covers its keys) each algorithm has no use for: setting one is an error at load.
 UNUSED_KEYS: dict[str, tuple[str, ...]] = {
     "ddpg": (*_PPO_ONLY, *_LSTM_ONLY, "replay.slice_len"),
-    "lstm_ddpg": (*_PPO_ONLY, "env.history", "replay.n_steps"),
+    "lstm_ddpg": (*_PPO_ONLY, "env.history", "replay.n_steps", "model.privileged_critic"),
     "ppo": (*_DDPG_ONLY, *_LSTM_ONLY),
     "lstm_ppo": (*_DDPG_ONLY, "env.history"),
 }
@@ -232,6 +233,13 @@ def _check_references(cfg: RecipeConfig, source: str) -> None:
             "env.num_envs",
             source,
             f"{cfg.env.num_envs} is not a multiple of the scenario's vehicles_per_plume ({sc.vehicles_per_plume})",
+        )
+    if cfg.model.privileged_critic and cfg.pretrain.enabled:
+        raise ConfigError.at(
+            "model.privileged_critic",
+            source,
+            "the expert's demonstrations carry no source offset for the critic: set pretrain.episodes=0 and "
+            "pretrain.demos=null, or model.privileged_critic=false",
         )
     demos = cfg.demos_path()
     if demos is not None and not (demos / "demos.json").is_file():

@@ -130,6 +130,9 @@ class ModelConfig:
             ``hidden``.
         num_q: Q heads of the DDPG critic (2: TD3's clipped double Q; 1: DDPG).
         layer_norm: LayerNorm in the Q heads (RLPD).
+        privileged_critic: The MLP critic of ``ddpg`` also reads the source's offset from the vehicle
+            (:class:`~plume_rl.transforms.SourceOffset`, ground truth of the training env): an asymmetric
+            actor-critic. The actor, and so the policy file, reads the observation only.
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -140,6 +143,7 @@ class ModelConfig:
     critic_hidden: tuple[int, ...] = ()
     num_q: int = 1
     layer_norm: bool = False
+    privileged_critic: bool = False
 
     def __post_init__(self) -> None:
         if not self.hidden or any(h < 1 for h in self.hidden):

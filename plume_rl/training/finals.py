@@ -1,0 +1,258 @@
+"""The final policy of every recipe: validation, the best actors kept (``eval.keep_best``), finalists, the save.
+
+Like :mod:`plume_rl.training.blocks`, each block takes plain values, never the recipe's config object.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from plume_rl.evaluation import EvaluationReport, evaluate, write_report
+from plume_rl.policies.policy_file import save_policy
+from plume_rl.policies.registry import PolicySpec
+from plume_rl.transforms import stack_kwargs
+
+__all__ = [
+    "BestByValidation",
+    "final_actors",
+    "save_and_evaluate",
+    "set_aside_finals",
+    "validation_success",
+]
+
+
+def validation_success(
+    actor: torch.nn.Module,
+    *,
+    history: int,
+    window: int,
+    scenario: str,
+    episodes: int,
+    seed: int,
+    num_envs: int,
+    device: str = "cpu",
+    overrides: Mapping[str, Any] | None = None,
+    extra_features: tuple[str, ...] = (),
+) -> float:
+    """The success rate of ``actor`` (deterministic) on ``episodes`` evaluation episodes of ``seed``.
+
+    Recipes call it on the validation seed, never on the test seed, so that choosing a policy by it does not look at
+    the test episodes.
+    """
+    spec = PolicySpec("interim", stack_kwargs(history, window, extra_features), lambda _env: actor)
+    report = evaluate(
+        spec, scenario, episodes=episodes, seed=seed, num_envs=num_envs, device=device, overrides=dict(overrides or {})
+    )
+    return float(report.summary["success_rate"])
+
+
+class BestByValidation(torch.nn.Module):
+    """Scores actors on validation episodes and keeps copies of the best ones so far (``eval.keep_best``).
+
+    It keeps the ``finalists`` best actors by validation success (ties go to the later actor, which displaces the
+    earliest of the tied ones). :meth:`final_choice` scores them again on fresh episodes and makes the best of those
+    :attr:`best`: with every good candidate at 98.5-99 % on 200 episodes (about one point of binomial noise), the
+    first validation alone cannot tell them apart. It is a module: its ``state_dict`` (the kept actors and their
+    scores) goes into the checkpoint. The keyword arguments are those of :func:`validation_success`.
+
+    Args:
+        actor: The actor being trained (copied, never trained here).
+        finalists: Actors kept (``>= 1``).
+        **validation: The validation episodes, as :func:`validation_success` takes them.
+    """
+
+    def __init__(self, actor: torch.nn.Module, *, finalists: int = 1, **validation: Any) -> None:
+        super().__init__()
+        if finalists < 1:
+            raise ValueError(f"finalists must be >= 1, got {finalists}")
+        self.kept = torch.nn.ModuleList(copy.deepcopy(actor).requires_grad_(False) for _ in range(finalists))
+        # bookkeeping on the CPU whatever the actor's device
+        self.register_buffer("scores", torch.full((finalists,), -1.0, dtype=torch.float64, device="cpu"))
+        self.register_buffer("order", torch.full((finalists,), -1, dtype=torch.int64, device="cpu"))  # -1: empty
+        self.register_buffer("chosen", torch.tensor(-1, device="cpu"))  # set by final_choice
+        self._validation = validation
+        self._register_load_state_dict_pre_hook(self._from_single_best)
+
+    def _from_single_best(self, state: dict, prefix: str, *_: Any) -> None:
+        """Reads a checkpoint of the keeper before finalists (``best.*``, ``score``) into slot 0 (``--resume``)."""
+        if f"{prefix}score" not in state:
+            return
+        score = float(state.pop(f"{prefix}score"))
+        for key in [k for k in state if k.startswith(f"{prefix}best.")]:
+            state[f"{prefix}kept.0.{key[len(prefix) + 5 :]}"] = state.pop(key)
+        for i in range(1, len(self.kept)):  # the other slots stay empty
+            for name, value in self.kept[i].state_dict().items():
+                state[f"{prefix}kept.{i}.{name}"] = value
+        scores, order = torch.full_like(self.scores, -1.0), torch.full_like(self.order, -1)
+        scores[0], order[0] = score, 0 if score >= 0 else -1
+        state.update(
+            {f"{prefix}scores": scores, f"{prefix}order": order, f"{prefix}chosen": self.chosen.new_tensor(-1)}
+        )
+
+    def _ranking(self) -> list[tuple[float, int]]:
+        """``(validation score, arrival)`` of every slot; an empty slot ranks ``(-1, -1)``, below any actor."""
+        return [(float(s), int(o)) for s, o in zip(self.scores, self.order, strict=True)]
+
+    def _best_index(self) -> int:
+        """The kept slot with the best validation score (ties: the later arrival); a chosen finalist wins."""
+        if int(self.chosen) >= 0:
+            return int(self.chosen)
+        keys = self._ranking()
+        return max(range(len(keys)), key=keys.__getitem__)
+
+    @property
+    def best(self) -> torch.nn.Module:
+        """The best actor so far (a copy, never trained)."""
+        return self.kept[self._best_index()]
+
+    @property
+    def best_success(self) -> float | None:
+        """The (first) validation success of :attr:`best`, ``None`` before the first evaluation."""
+        score = round(float(self.scores[self._best_index()]), 6)
+        return score if score >= 0 else None
+
+    def forward(self, actor: torch.nn.Module) -> float:
+        """The success rate of ``actor`` on the validation episodes; keeps ``actor`` if it is among the best."""
+        success = validation_success(actor, **self._validation)
+        keys = self._ranking()
+        slot = min(range(len(keys)), key=keys.__getitem__)  # an empty slot, else the worst (ties: the earliest)
+        if success >= keys[slot][0]:
+            self.kept[slot].load_state_dict(actor.state_dict())
+            self.scores[slot] = success
+            self.order[slot] = int(self.order.max()) + 1
+            self.chosen.fill_(-1)
+        return success
+
+    def final_choice(self, **episodes: Any) -> list[dict[str, float]]:
+        """Scores every kept actor on other episodes and makes the best of them :attr:`best`.
+
+        Ties go to the better first score, then to the later actor.
+
+        Args:
+            **episodes: What differs from the first validation (``episodes``, ``seed``), as
+                :func:`validation_success` takes it.
+
+        Returns:
+            One row per kept actor, in order of arrival: ``validation`` and ``finalist`` success rates.
+        """
+        filled = sorted((int(o), i) for i, o in enumerate(self.order) if int(o) >= 0)
+        rows, keys = [], {}
+        for _, i in filled:
+            second = validation_success(self.kept[i], **{**self._validation, **episodes})
+            rows.append({"validation": round(float(self.scores[i]), 6), "finalist": second})
+            keys[i] = (second, float(self.scores[i]), int(self.order[i]))
+        if keys:
+            self.chosen.fill_(max(keys, key=keys.__getitem__))
+        return rows
+
+
+def final_actors(
+    keeper: BestByValidation,
+    actor: torch.nn.Module,
+    *,
+    keep_best: bool,
+    finalist_episodes: int,
+    finalist_seed: int,
+) -> tuple[dict[str, torch.nn.Module], dict[str, Any]]:
+    """The actors a run saves, ``policy.pt`` first, and how ``policy.pt`` was chosen.
+
+    Without ``keep_best`` (or without any validation) ``policy.pt`` is the last actor. With it, ``policy.pt`` is the
+    keeper's best and the last actor is ``policy-last.pt``; a keeper with several finalists first scores them all on
+    ``finalist_episodes`` episodes of ``finalist_seed`` (:meth:`BestByValidation.final_choice`).
+
+    Returns:
+        ``(finals, selection)``: file name → actor, and ``selected`` / ``validation_success_rate`` /
+        ``finalists`` (one row per kept actor, when there were several) for the policy file's metadata.
+    """
+    if not keep_best or keeper.best_success is None:
+        return {"policy.pt": actor}, {"selected": "last", "validation_success_rate": None}
+    selection: dict[str, Any] = {"selected": "best validation"}
+    if len(keeper.kept) > 1:
+        selection["finalists"] = keeper.final_choice(episodes=finalist_episodes, seed=finalist_seed)
+        selection["selected"] = "best finalist"
+    selection["validation_success_rate"] = keeper.best_success
+    return {"policy.pt": keeper.best, "policy-last.pt": actor}, selection
+
+
+def set_aside_finals(run_dir: Path, frames: int) -> None:
+    """On resume: moves an earlier finish's ``policy*.pt``, ``eval/`` and ``training.json`` to ``*-step-<frames>``.
+
+    Nothing is overwritten; the resumed run then writes its own final files beside them.
+    """
+    from plume_rl.training.runner import TRAINING_FILE
+
+    for old in sorted(run_dir.glob("policy*.pt")) + [run_dir / "eval", run_dir / TRAINING_FILE]:
+        if old.exists():
+            aside = old.with_name(f"{old.stem}-step-{frames}{old.suffix}")
+            if aside.exists():
+                raise FileExistsError(f"{aside} exists; refusing to overwrite it")
+            os.replace(old, aside)
+
+
+def save_and_evaluate(
+    run_dir: Path,
+    finals: Mapping[str, torch.nn.Module],
+    *,
+    builder: str,
+    builder_kwargs: Mapping[str, Any],
+    history: int,
+    window: int,
+    extra_features: tuple[str, ...] = (),
+    metadata: Mapping[str, Mapping[str, Any]],
+    scenario: str,
+    episodes: int,
+    seed: int,
+    num_envs: int,
+    device: str = "cpu",
+    overrides: Mapping[str, Any] | None = None,
+) -> EvaluationReport:
+    """Saves each final actor as a policy file (never over an existing one), then scores ``policy.pt``.
+
+    Args:
+        run_dir: The run folder.
+        finals: File name (``policy.pt`` first) → actor.
+        builder: The actor's factory, ``module:function`` (see :func:`plume_rl.policies.policy_file.save_policy`).
+        builder_kwargs: Its arguments.
+        history: The observation stack the actor reads.
+        window: The course window of that stack.
+        extra_features: The stack's extra observation features.
+        metadata: File name → metadata recorded in that policy file.
+        scenario: The evaluation scenario.
+        episodes: Evaluation episodes (the protocol's test episodes of ``seed``).
+        seed: Evaluation seed.
+        num_envs: Vehicles per evaluation wave.
+        device: Torch device of the evaluation.
+        overrides: Scenario overrides (the training env's, without training-only rewards).
+
+    Returns:
+        The :class:`~plume_rl.evaluation.EvaluationReport` of ``policy.pt``, also written to ``run_dir/eval``.
+    """
+    kwargs = {k: list(v) if isinstance(v, tuple) else v for k, v in builder_kwargs.items()}
+    for file_name, actor in finals.items():
+        if not (run_dir / file_name).exists():
+            save_policy(
+                run_dir / file_name,
+                actor,
+                builder=builder,
+                builder_kwargs=kwargs,
+                transforms=stack_kwargs(history, window, extra_features),
+                metadata=dict(metadata.get(file_name, {})),
+            )
+    report = evaluate(
+        str(run_dir / "policy.pt"),
+        scenario,
+        episodes=episodes,
+        seed=seed,
+        num_envs=num_envs,
+        device=device,
+        overrides=dict(overrides or {}),
+    )
+    if not (run_dir / "eval").exists():
+        write_report(report, run_dir / "eval")
+    return report
