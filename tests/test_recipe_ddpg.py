@@ -333,3 +333,11 @@ def test_privileged_critic_reads_the_source_offset_in_training_only(tmp_path, mo
     policy_file = torch.load(run_dir / "policy.pt", weights_only=False)
     assert policy_file["builder_kwargs"]["in_key"] == ["observation", "history"]
     _outputs_ok(run_dir)
+
+
+def test_privileged_critic_of_the_lstm_actor_is_an_mlp_on_observation_and_offset(tmp_path):
+    run_dir, _ = train("lstm_ddpg", [*TINY, "replay.slice_len=8", "model.privileged_critic=true"], root=tmp_path)
+    learner = Checkpointer(run_dir).load_last()["modules"]["learner"]
+    assert not any(k.startswith("critic.trunk") for k in learner)  # no LSTM trunk, no stored critic state
+    assert learner["critic.heads.0.module.0.module.0.0.weight"].shape[-1] == 9 + 2 + 1
+    _outputs_ok(run_dir)

@@ -117,7 +117,6 @@ def test_recipe_paths_resolve_from_the_recipe_folder(tmp_path):
         ("lstm_ddpg", "env.history=2", "env.history"),
         ("lstm_ddpg", "optim.ppo_epochs=2", "optim.ppo_epochs"),
         ("lstm_ddpg", "replay.n_steps=3", "replay.n_steps"),
-        ("lstm_ddpg", "model.privileged_critic=true", "model.privileged_critic"),
         ("ppo", "model.privileged_critic=true", "model.privileged_critic"),
     ],
 )

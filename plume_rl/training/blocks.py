@@ -107,8 +107,9 @@ def ddpg_networks(
     """The deterministic actor and the Q critic of the DDPG / TD3 recipes, with their primers appended to ``env``.
 
     The MLP networks read ``observation`` (plus ``history`` when the env has it); the LSTM actor (the paper's two
-    layers and a head) and the critic's LSTM trunk read ``observation``. With ``privileged_critic`` the MLP critic
-    also reads :data:`~plume_rl.transforms.SOURCE_OFFSET_KEY` (build ``env`` with ``training_env(privileged=True)``).
+    layers and a head) and the critic's LSTM trunk read ``observation``. With ``privileged_critic`` the critic is an
+    MLP (no trunk, for the LSTM actor too) that also reads :data:`~plume_rl.transforms.SOURCE_OFFSET_KEY` (build
+    ``env`` with ``training_env(privileged=True)``).
 
     Returns:
         ``(actor, critic, builder, actor_kwargs)``: the policy-file builder (``module:function``) and its arguments.
@@ -122,9 +123,7 @@ def ddpg_networks(
         kwargs = dict(obs_dim=obs_dim, in_key=in_key, hidden=list(hidden), frame=frame)
         actor, builder = mlp_actor(**kwargs), "plume_rl.modules:mlp_actor"
     critic_key, critic_dim = in_key, obs_dim
-    if privileged_critic:
-        if recurrent:
-            raise ValueError("privileged_critic: only the MLP critic reads the source offset")
+    if privileged_critic:  # an MLP critic of observation (+ history) and the source offset, even for an LSTM actor
         if SOURCE_OFFSET_KEY not in env.observation_spec.keys():
             raise ValueError(f"privileged_critic: the env has no {SOURCE_OFFSET_KEY!r}: training_env(privileged=True)")
         critic_key = [*([in_key] if isinstance(in_key, str) else in_key), SOURCE_OFFSET_KEY]
@@ -132,7 +131,7 @@ def ddpg_networks(
     critic = q_critic(
         critic_dim,
         in_key=critic_key,
-        recurrent=recurrent,
+        recurrent=recurrent and not privileged_critic,
         hidden_size=lstm_hidden,
         num_layers=critic_layers,
         head=list(critic_hidden or hidden),

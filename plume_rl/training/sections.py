@@ -130,9 +130,10 @@ class ModelConfig:
             ``hidden``.
         num_q: Q heads of the DDPG critic (2: TD3's clipped double Q; 1: DDPG).
         layer_norm: LayerNorm in the Q heads (RLPD).
-        privileged_critic: The MLP critic of ``ddpg`` also reads the source's offset from the vehicle
+        privileged_critic: The DDPG critic also reads the source's offset from the vehicle
             (:class:`~plume_rl.transforms.SourceOffset`, ground truth of the training env): an asymmetric
-            actor-critic. The actor, and so the policy file, reads the observation only.
+            actor-critic. It is then an MLP (``hidden``, or ``critic_hidden``) for the LSTM actor too, since the
+            offset makes the state nearly Markov. The actor, and so the policy file, reads the observation only.
     """
 
     hidden: tuple[int, ...] = (256, 256)
