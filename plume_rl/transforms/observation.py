@@ -121,6 +121,7 @@ class PlumeFeatures(Transform):
         self._since: torch.Tensor | None = None  # (B, 1) s
         self._last_time: torch.Tensor | None = None  # (B, 1) s
         self._ever: torch.Tensor | None = None  # (B, 1) 1.0 once detected this episode
+        self._counts_detections = "ever_detected" in self.extra_features
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
         disp = self._track[:, -1] - self._track[:, 0]
@@ -131,7 +132,7 @@ class PlumeFeatures(Transform):
         td.set("time_since_detection", self._since.clone())
         td.set("last_action", torch.cat([heading.cos(), heading.sin()], dim=-1))
         td.set("log_concentration", torch.log1p(td.get("concentration") / self.threshold))
-        if "ever_detected" in self.extra_features:
+        if self._counts_detections:
             td.set("ever_detected", self._ever.clone())
         return td
 
@@ -140,7 +141,7 @@ class PlumeFeatures(Transform):
         b = pos.shape[0]
         mask = _reset_mask(self, tensordict, b)
         track = pos.unsqueeze(1).expand(b, self.window + 1, 2)
-        ever = (tensordict_reset.get("detection") > 0.5).to(t.dtype)
+        ever = (tensordict_reset.get("detection") > 0.5).to(t.dtype) if self._counts_detections else None
         if self._track is None or self._track.shape[0] != b or mask is None:
             self._track = track.clone()
             self._since = torch.zeros_like(t)
@@ -150,7 +151,8 @@ class PlumeFeatures(Transform):
             self._track = torch.where(mask.view(b, 1, 1), track, self._track)
             self._since = torch.where(mask.view(b, 1), torch.zeros_like(t), self._since)
             self._last_time = torch.where(mask.view(b, 1), t, self._last_time)
-            self._ever = torch.where(mask.view(b, 1), ever, self._ever)
+            if ever is not None:
+                self._ever = torch.where(mask.view(b, 1), ever, self._ever)
         return self._write(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -159,7 +161,8 @@ class PlumeFeatures(Transform):
         self._track = torch.cat([self._track[:, 1:], pos.unsqueeze(1)], dim=1)
         self._since = torch.where(detected, torch.zeros_like(t), self._since + (t - self._last_time))
         self._last_time = t.clone()
-        self._ever = torch.maximum(self._ever, detected.to(t.dtype))
+        if self._counts_detections:
+            self._ever = torch.maximum(self._ever, detected.to(t.dtype))
         return self._write(next_tensordict)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
