@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from plume_rl.config import RangeError, check
-from plume_rl.transforms.observation import check_extra_features
 
 __all__ = [
     "COLLECTOR_BACKENDS",
@@ -87,10 +86,13 @@ class EnvConfig:
             )
         check("history", self.history, ge=0)
         check("window", self.window, gt=0)
-        try:
-            check_extra_features(self.extra_features)
-        except ValueError as err:
-            raise RangeError(str(err), "extra_features") from None
+        if self.extra_features:  # imported here: loading a recipe (e.g. for --help) does not load torch
+            from plume_rl.transforms.observation import check_extra_features
+
+            try:
+                check_extra_features(self.extra_features)
+            except ValueError as err:
+                raise RangeError(str(err), "extra_features") from None
         known = ("detection", "no_detection", "found", "lost", "out")
         for key, value in self.train_reward.items():
             if key not in known:
