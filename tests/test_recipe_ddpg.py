@@ -42,6 +42,19 @@ STEP_COST = {"no_detection": -0.5}
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
+@pytest.fixture
+def buffers(monkeypatch):
+    """Every replay buffer the recipe makes, in the order it makes them."""
+    made = []
+
+    def recording(*args, **kwargs):
+        made.append(make_replay_buffer(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
+    return made
+
+
 def _outputs_ok(run_dir):
     for name in ("config.yaml", "policy.pt", "episodes.csv", "metrics.csv", "eval/summary.json"):
         assert (run_dir / name).is_file(), name
@@ -70,14 +83,7 @@ def test_recipe_runs_end_to_end(recipe, exploration, tmp_path):
     assert (run_dir / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
 
 
-def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
-    buffers = []  # every replay buffer the recipe makes
-
-    def recording(*args, **kwargs):
-        buffers.append(make_replay_buffer(*args, **kwargs))
-        return buffers[-1]
-
-    monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
+def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch, buffers):
     validated = []  # the weights of every actor validated, scored by the order of the calls
 
     def scoring(actor, **_):
@@ -123,14 +129,7 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch):
     assert len(bc) == 4 + 2 and bc[3] < bc[0]
 
 
-def test_n_step_transitions_fill_the_replay_buffer(tmp_path, monkeypatch):
-    buffers = []
-
-    def recording(*args, **kwargs):
-        buffers.append(make_replay_buffer(*args, **kwargs))
-        return buffers[-1]
-
-    monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
+def test_n_step_transitions_fill_the_replay_buffer(tmp_path, buffers):
     train("ddpg", [*TINY, "env.history=2", "replay.n_steps=3", "optim.gamma=0.5"], root=tmp_path)
     stored = buffers[0][:]
     assert len(stored) == 256
@@ -285,14 +284,7 @@ def test_fused_plume_loops_run_in_training_only(tmp_path, monkeypatch):
     assert all("fused" not in o.get("plume", {}) for _, o in evaluated)
 
 
-def test_extra_features_reach_the_training_env_demonstrations_policy_file_and_evaluation(tmp_path, monkeypatch):
-    buffers = []
-
-    def recording(*args, **kwargs):
-        buffers.append(make_replay_buffer(*args, **kwargs))
-        return buffers[-1]
-
-    monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
+def test_extra_features_reach_the_training_env_demonstrations_policy_file_and_evaluation(tmp_path, buffers):
     over = [*TINY, "env.history=2", "env.extra_features=[ever_detected]", "eval.interim_episodes=4"]
     over += ["eval.every_frames=128", "eval.keep_best=true", "pretrain.episodes=4", "pretrain.num_envs=4"]
     over += ["pretrain.bc_steps=2", "pretrain.critic_steps=2", "pretrain.only_successful=false"]
@@ -312,14 +304,7 @@ def test_extra_features_reach_the_training_env_demonstrations_policy_file_and_ev
         train("ddpg", [*TINY, "env.history=2", f"pretrain.demos={run_dir / 'demos'}"], root=tmp_path / "again")
 
 
-def test_privileged_critic_reads_the_source_offset_in_training_only(tmp_path, monkeypatch):
-    buffers = []
-
-    def recording(*args, **kwargs):
-        buffers.append(make_replay_buffer(*args, **kwargs))
-        return buffers[-1]
-
-    monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
+def test_privileged_critic_reads_the_source_offset_in_training_only(tmp_path, buffers):
     run_dir, _ = train("ddpg", [*TINY, "env.history=2", "model.privileged_critic=true"], root=tmp_path)
     # the buffer holds the offset, now and next, in units of half the region (steady: 100 m): of order one
     stored = buffers[0][:]
