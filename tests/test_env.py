@@ -303,6 +303,27 @@ def test_ever_detected_is_the_running_max_of_detection_within_each_episode():
     assert (ever[:, 1:] < ever[:, :-1]).any() and (ever[:, 1:] > ever[:, :-1]).any()
 
 
+def test_detection_offset_is_the_position_from_the_last_detection_point():
+    """``detection_offset`` against its definition: from the reset point, then from each detection's point."""
+    env = standard_transforms(
+        plume_rl.make_env("paper", 8, seed=3, max_steps=25, plume={"spin_up": 30.0}),
+        extra_features=["detection_offset", "ever_detected"],
+    )
+    check_env_specs(env, seed=0)
+    ro = env.rollout(80, RandomHeadingPolicy(seed=1), break_when_any_done=False)
+    pos, det, off = ro["position"], ro["detection"].squeeze(-1) > 0.5, ro["detection_offset"]
+    anchor = pos[:, 0].clone()
+    for t in range(ro.shape[1]):
+        fresh = ro["is_init"][:, t].squeeze(-1) if t else torch.ones_like(det[:, 0])
+        anchor = torch.where((fresh | det[:, t]).unsqueeze(-1), pos[:, t], anchor)
+        torch.testing.assert_close(off[:, t], pos[:, t] - anchor)
+    assert (off.norm(dim=-1) > 5.0).any()  # some rows searched far from their anchor
+    assert (det & ~ro["is_init"].squeeze(-1)).any()  # and some moved their anchor on a detection
+    # in the observation: scaled by the distance covered in lost_after (1 m/s x 60 s), before ever_detected
+    torch.testing.assert_close(ro["observation"][..., 9:11], off / 60.0)
+    assert torch.equal(ro["observation"][..., 11], ro["ever_detected"].squeeze(-1))
+
+
 def test_extra_features_reject_unknown_and_repeated_names():
     env = plume_rl.make_env("paper", 2, seed=0, plume={"spin_up": 10.0})
     with pytest.raises(ValueError, match="unknown feature 'ever_detcted'"):

@@ -58,6 +58,10 @@ EXTRA_FEATURES: dict[str, int] = {
     # 1.0 once the vehicle has detected the plume in this episode: before it, time_since_detection counts from the
     # start, so a vehicle still searching and one that has just lost the plume read the same otherwise
     "ever_detected": 1,
+    # (x, y) of the vehicle from the point of its last detection (from its start point before the first), in m,
+    # scaled by the distance it covers in lost_after: dead reckoning, as an AUV's navigation gives it; a search's
+    # and a cast's spatial memory beyond the history's few steps
+    "detection_offset": 2,
 }
 
 
@@ -97,7 +101,8 @@ class PlumeFeatures(Transform):
     vehicle has moved), ``time_since_detection`` ``(B, 1)`` (s; 0 at reset), ``last_action`` ``(B, 2)`` (``cos``,
     ``sin`` of the heading held during the last step) and ``log_concentration`` ``(B, 1)`` (``log(1 + c/threshold)``);
     and each of ``extra_features`` asked for: ``ever_detected`` ``(B, 1)`` (1.0 from the first detection of the
-    episode on, the reset's own reading included).
+    episode on, the reset's own reading included) and ``detection_offset`` ``(B, 2)`` (m; the position less that of
+    the last detection, or of the reset before the first; unscaled here, :func:`feature_scales` scales it).
 
     Args:
         threshold: Detection threshold used to scale the concentration (concentration units).
@@ -121,7 +126,9 @@ class PlumeFeatures(Transform):
         self._since: torch.Tensor | None = None  # (B, 1) s
         self._last_time: torch.Tensor | None = None  # (B, 1) s
         self._ever: torch.Tensor | None = None  # (B, 1) 1.0 once detected this episode
+        self._anchor: torch.Tensor | None = None  # (B, 2) m, the last detection point (the start before the first)
         self._counts_detections = "ever_detected" in self.extra_features
+        self._anchors = "detection_offset" in self.extra_features
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
         disp = self._track[:, -1] - self._track[:, 0]
@@ -134,6 +141,8 @@ class PlumeFeatures(Transform):
         td.set("log_concentration", torch.log1p(td.get("concentration") / self.threshold))
         if self._counts_detections:
             td.set("ever_detected", self._ever.clone())
+        if self._anchors:
+            td.set("detection_offset", self._track[:, -1] - self._anchor)
         return td
 
     def _reset(self, tensordict: TensorDictBase | None, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -147,12 +156,15 @@ class PlumeFeatures(Transform):
             self._since = torch.zeros_like(t)
             self._last_time = t.clone()
             self._ever = ever
+            self._anchor = pos.clone() if self._anchors else None
         else:
             self._track = torch.where(mask.view(b, 1, 1), track, self._track)
             self._since = torch.where(mask.view(b, 1), torch.zeros_like(t), self._since)
             self._last_time = torch.where(mask.view(b, 1), t, self._last_time)
             if ever is not None:
                 self._ever = torch.where(mask.view(b, 1), ever, self._ever)
+            if self._anchors:
+                self._anchor = torch.where(mask.view(b, 1), pos, self._anchor)
         return self._write(tensordict_reset)
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -163,6 +175,8 @@ class PlumeFeatures(Transform):
         self._last_time = t.clone()
         if self._counts_detections:
             self._ever = torch.maximum(self._ever, detected.to(t.dtype))
+        if self._anchors:
+            self._anchor = torch.where(detected, pos, self._anchor)
         return self._write(next_tensordict)
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
@@ -249,6 +263,7 @@ def feature_scales(
     lost_after: float,
     device: torch.device | str = "cpu",
     extra_features: tuple[str, ...] | list[str] = (),
+    vehicle_speed: float = 1.0,
 ) -> torch.Tensor:
     """Physical scales that bring each entry of the standard observation vector to order one.
 
@@ -256,13 +271,21 @@ def feature_scales(
         flow_speed: Typical flow speed (m/s).
         lost_after: The scenario's lost timeout (s).
         device: Device of the result.
-        extra_features: The extras appended to the vector (:data:`EXTRA_FEATURES`; each is of order one already).
+        extra_features: The extras appended to the vector (:data:`EXTRA_FEATURES`): ``ever_detected`` is of order
+            one already; ``detection_offset`` is scaled by ``vehicle_speed · lost_after``, the farthest a vehicle
+            gets from its last detection point before it is lost.
+        vehicle_speed: The vehicle's speed over ground (m/s).
 
     Returns:
         Scales, shape ``(9 + extras,)``, in the order of :func:`observation_features`.
     """
     speed = max(flow_speed, 1e-3)
-    extra = [1.0] * sum(EXTRA_FEATURES[k] for k in check_extra_features(extra_features))
+    length = max(vehicle_speed * lost_after, 1e-3)
+    extra = [
+        1.0 if k == "ever_detected" else length
+        for k in check_extra_features(extra_features)
+        for _ in range(EXTRA_FEATURES[k])
+    ]
     return torch.tensor([speed, speed, 1.0, 1.0, lost_after, 1.0, 1.0, 1.0, 1.0, *extra], device=device)
 
 
@@ -311,10 +334,10 @@ def standard_transforms(
     if normalize:
         rows = getattr(env, "row_scenarios", None)  # a scenario mixture: each row is scaled by its own scenario
         if rows is None:
-            scale = feature_scales(sc.flow.speed, sc.lost_after, device=env.device, extra_features=extra)
+            scale = feature_scales(sc.flow.speed, sc.lost_after, env.device, extra, sc.vehicle_speed)
         else:
             scale = torch.stack(
-                [feature_scales(r.flow.speed, r.lost_after, device=env.device, extra_features=extra) for r in rows]
+                [feature_scales(r.flow.speed, r.lost_after, env.device, extra, r.vehicle_speed) for r in rows]
             )
         transforms.append(ObservationNorm(loc=torch.zeros_like(scale), scale=1.0 / scale, in_keys=["observation"]))
     if history:
