@@ -67,7 +67,7 @@ def add_demos(sub: argparse._SubParsersAction) -> None:
         nargs="*",
         default=[],
         metavar="NAME",
-        help="optional observation features, as a recipe's env.extra_features (e.g. ever_detected)",
+        help="optional observation features, as a recipe's env.extra_features (e.g. ever_detected, detection_offset)",
     )
     de.add_argument("--only-successful", action="store_true", help="keep only episodes that found the source")
     de.add_argument("--out", required=True, help="destination folder (must not exist)")

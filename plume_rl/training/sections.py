@@ -41,8 +41,8 @@ class EnvConfig:
         history: ``(o, a)`` pairs in the ``history`` entry (the memoryless DDPG's input); 0 for none.
         window: Steps over which the course feature is measured.
         extra_features: Optional observation features appended to ``observation``, beyond the paper's
-            (:data:`~plume_rl.transforms.EXTRA_FEATURES`: ``ever_detected``), in the training env, the
-            demonstrations, validation, the policy file and the final evaluation alike.
+            (:data:`~plume_rl.transforms.EXTRA_FEATURES`: ``ever_detected``, ``detection_offset``), in the training
+            env, the demonstrations, validation, the policy file and the final evaluation alike.
         overrides: Scenario values to replace, e.g. ``{max_steps: 300}``.
         train_reward: Rewards of the training env only, e.g. ``{detection: 0.1}``: keys of the scenario's
             ``reward:`` section (eq. 28). The expert's demonstrations are collected with them too; every evaluation
