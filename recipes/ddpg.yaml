@@ -1,7 +1,10 @@
 # The paper's DDPG baseline (Table I, column 2): MLP actor and critic on the observation-action history.
-# Deviation from the paper, measured in docs/training.md ("The other recipes"): 256 updates per 1,024 frames (one
-# per 4 frames, where the first version did 16 and oscillated between 95 % and 0 % validation success), on 150k
-# frames (300k before); the final policy is the best of 4 finalists.
+# Deviations from the paper, measured in docs/training.md ("The other recipes"):
+# - 256 updates per 1,024 frames (one per 4 frames, where the first version did 16 and oscillated between 95 % and
+#   0 % validation success), on 200k frames; the final policy is the best of 4 finalists;
+# - env.extra_features: [detection_offset]: the observation also holds the vehicle's dead-reckoned position from its
+#   last detection point (from its start before the first). Without it the searches that never meet the plume fail
+#   (89.5 / 92.1 / 95.5 % on 150k frames; with it 98.5 / 99.5 / 98.9 % on 200k).
 name: ddpg
 algorithm: ddpg
 description: "DDPG, MLP actor/critic on the last 8 (o, a) pairs (paper baseline)"
@@ -10,6 +13,7 @@ seed: 0
 env:
   num_envs: 16
   history: 8
+  extra_features: [detection_offset]   # beyond the paper's observation: see the header
 model:
   hidden: [256, 256]
 optim:
@@ -21,7 +25,7 @@ optim:
   updates_per_batch: 256     # one update per 4 frames; with 16 it oscillated (docs/training.md)
 collector:
   frames_per_batch: 1024
-  total_frames: 150528       # 300k scored higher (docs/training.md) but takes 20 min alone
+  total_frames: 200704       # 196 batches
   init_random_frames: 4096
 replay:
   capacity: 300000
