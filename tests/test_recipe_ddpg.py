@@ -301,7 +301,11 @@ def test_extra_features_reach_the_training_env_demonstrations_policy_file_and_ev
     _outputs_ok(run_dir)
     # demonstrations recorded with another stack are refused, naming the difference
     with pytest.raises(ValueError, match=r"extra_features=\['ever_detected'\]; the recipe uses .*extra_features=\[\]"):
-        train("ddpg", [*TINY, "env.history=2", f"pretrain.demos={run_dir / 'demos'}"], root=tmp_path / "again")
+        train(
+            "ddpg",
+            [*TINY, "env.history=2", "env.extra_features=[]", f"pretrain.demos={run_dir / 'demos'}"],
+            root=tmp_path / "again",
+        )
 
 
 def test_privileged_critic_reads_the_source_offset_in_training_only(tmp_path, buffers):
@@ -311,10 +315,11 @@ def test_privileged_critic_reads_the_source_offset_in_training_only(tmp_path, bu
     for key in ("source_offset", ("next", "source_offset")):
         offset = stored[key]
         assert offset.shape[-1] == 2 and 0 < offset.abs().max() <= 2.0 and offset.std(0).min() > 0
-    # the critic reads observation (9) + history (2 x 10) + offset (2) + action (1); the actor and its policy file
-    # read the observation and history only, and the evaluation (no offset in its env) runs it
+    # the critic reads observation (9 + the recipe's detection_offset, 2) + history (2 x 12) + source offset (2) +
+    # action (1); the actor and its policy file read the observation and history only, and the evaluation (no source
+    # offset in its env) runs it
     learner = Checkpointer(run_dir).load_last()["modules"]["learner"]
-    assert learner["critic.heads.0.module.0.module.0.0.weight"].shape[-1] == 9 + 20 + 2 + 1
+    assert learner["critic.heads.0.module.0.module.0.0.weight"].shape[-1] == 11 + 24 + 2 + 1
     policy_file = torch.load(run_dir / "policy.pt", weights_only=False)
     assert policy_file["builder_kwargs"]["in_key"] == ["observation", "history"]
     _outputs_ok(run_dir)
