@@ -322,6 +322,10 @@ def test_detection_offset_is_the_position_from_the_last_detection_point():
     # in the observation: scaled by the distance covered in lost_after (1 m/s x 60 s), before ever_detected
     torch.testing.assert_close(ro["observation"][..., 9:11], off / 60.0)
     assert torch.equal(ro["observation"][..., 11], ro["ever_detected"].squeeze(-1))
+    # every feature there is has its scale
+    from plume_rl.transforms import EXTRA_FEATURES, feature_scales
+
+    assert feature_scales(1.0, 60.0, extra_features=list(EXTRA_FEATURES)).shape == (9 + sum(EXTRA_FEATURES.values()),)
 
 
 def test_extra_features_reject_unknown_and_repeated_names():

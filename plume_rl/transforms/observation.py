@@ -280,12 +280,8 @@ def feature_scales(
         Scales, shape ``(9 + extras,)``, in the order of :func:`observation_features`.
     """
     speed = max(flow_speed, 1e-3)
-    length = max(vehicle_speed * lost_after, 1e-3)
-    extra = [
-        1.0 if k == "ever_detected" else length
-        for k in check_extra_features(extra_features)
-        for _ in range(EXTRA_FEATURES[k])
-    ]
+    extra_scale = {"ever_detected": 1.0, "detection_offset": max(vehicle_speed * lost_after, 1e-3)}
+    extra = [extra_scale[k] for k in check_extra_features(extra_features) for _ in range(EXTRA_FEATURES[k])]
     return torch.tensor([speed, speed, 1.0, 1.0, lost_after, 1.0, 1.0, 1.0, 1.0, *extra], device=device)
 
 
