@@ -28,6 +28,7 @@ from plume_rl.modules import (
     mlp_gaussian_actor,
     mlp_value,
     ou_exploration,
+    q_critic,
     wrap_heading,
 )
 from plume_rl.transforms.observation import standard_transforms
@@ -108,6 +109,39 @@ def test_primers_keys_and_specs():
     assert spec["actor_rec", "h"].shape == (B, 2, 64) and spec["critic_rec", "c"].shape == (B, 3, 64)
     with pytest.raises(ValueError, match="share"):
         make_primers(lstm_actor(OBS), lstm_actor(OBS))
+
+
+def test_shortcut_heads_read_the_current_observation_beside_the_lstm():
+    torch.manual_seed(0)
+    td = TensorDict(
+        {
+            "observation": torch.randn(8, 1, OBS),
+            "action": torch.rand(8, 1, 1) * 2 - 1,
+            "is_init": torch.ones(8, 1, 1, dtype=torch.bool),
+            ("actor_rec", "h"): torch.zeros(8, 1, 1, 16),
+            ("actor_rec", "c"): torch.zeros(8, 1, 1, 16),
+            ("critic_rec", "h"): torch.zeros(8, 1, 1, 16),
+            ("critic_rec", "c"): torch.zeros(8, 1, 1, 16),
+        },
+        [8, 1],
+    )
+    for shortcut in (False, True):
+        actor = lstm_actor(OBS, hidden_size=16, num_layers=1, head=(16,), shortcut=shortcut)
+        critic = q_critic(OBS, recurrent=True, hidden_size=16, head=(16,), num_q=1, shortcut=shortcut)
+        # an LSTM that writes zeros whatever it reads: only the shortcut can tell the observations apart
+        for lstm in (actor[0].lstm, critic.trunk.lstm):
+            for p in lstm.parameters():
+                torch.nn.init.zeros_(p)
+        with torch.no_grad(), set_recurrent_mode(True):
+            action = actor(td.clone())["action"]
+            q = critic(td.clone())["state_action_value"]
+            q_one_action = critic(td.clone().set("action", torch.zeros(8, 1, 1)))["state_action_value"]
+        # without the shortcut only the critic's action input varies; with it, the observation too
+        assert [bool(x.std(0).max() > 1e-4) for x in (action, q, q_one_action)] == [shortcut, True, shortcut]
+        if shortcut:
+            assert critic.embed_keys == ["critic_embed", "observation"]
+    with pytest.raises(ValueError, match="shortcut needs a recurrent trunk"):
+        q_critic(OBS, shortcut=True)
 
 
 def test_lstm_actor_resets_at_is_init_and_matches_recurrent_mode():

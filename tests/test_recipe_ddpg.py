@@ -325,6 +325,17 @@ def test_privileged_critic_reads_the_source_offset_in_training_only(tmp_path, bu
     _outputs_ok(run_dir)
 
 
+def test_shortcut_lstm_networks_read_the_observation_in_training_and_in_the_policy_file(tmp_path):
+    run_dir, _ = train("lstm_ddpg", [*TINY, "replay.slice_len=8", "model.shortcut=true"], root=tmp_path)
+    learner = Checkpointer(run_dir).load_last()["modules"]["learner"]
+    # the actor's head reads the LSTM's 64 and the observation's 9; each Q head those and the action (1)
+    heads = {k: v.shape[-1] for k, v in learner.items() if k.endswith("module.0.0.weight") and "target" not in k}
+    assert sorted(heads.values()) == [64 + 9, 64 + 9 + 1], heads
+    policy_file = torch.load(run_dir / "policy.pt", weights_only=False)
+    assert policy_file["builder_kwargs"]["shortcut"] is True
+    _outputs_ok(run_dir)  # the evaluation rebuilds the actor from its policy file
+
+
 def test_privileged_critic_of_the_lstm_actor_is_an_mlp_on_observation_and_offset(tmp_path):
     run_dir, _ = train("lstm_ddpg", [*TINY, "replay.slice_len=8", "model.privileged_critic=true"], root=tmp_path)
     learner = Checkpointer(run_dir).load_last()["modules"]["learner"]

@@ -86,6 +86,7 @@ def q_critic(
     action_key: NestedKey = ACTION_KEY,
     rec_key: str = "critic_rec",
     frame: str = "absolute",
+    shortcut: bool = False,
 ) -> QCritic:
     """The critic of :class:`plume_rl.training.td3.TD3Learner`: twin (``num_q``) Q heads, optionally on an LSTM trunk.
 
@@ -102,6 +103,8 @@ def q_critic(
         action_key: The action entry.
         rec_key: Where the trunk's recurrent state lives.
         frame: ``"absolute"`` or ``"upflow"``: how the heads read the action (see :mod:`plume_rl.modules.frames`).
+        shortcut: With a trunk, the heads read the current observation beside its embedding (``Q(z_t, o_t, a_t)``;
+            see :func:`~plume_rl.modules.lstm_actor`).
 
     Returns:
         The :class:`QCritic`.
@@ -114,6 +117,10 @@ def q_critic(
             raise ValueError("a recurrent critic reads one observation entry")
         trunk = _lstm(obs_dim, hidden_size, num_layers, in_key, f"{prefix}_embed", rec_key)
         embed_keys, embed_dim = [f"{prefix}_embed"], hidden_size
+        if shortcut:
+            embed_keys, embed_dim = [*embed_keys, in_key], hidden_size + obs_dim
+    elif shortcut:
+        raise ValueError("shortcut needs a recurrent trunk: an MLP critic reads the observation already")
     else:
         trunk, embed_keys, embed_dim = None, _keys(in_key), obs_dim
     heads = []

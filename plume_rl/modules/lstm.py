@@ -34,7 +34,7 @@ from torchrl.envs import TensorDictPrimer
 from torchrl.modules import LSTMModule, ProbabilisticActor
 
 from plume_rl.modules.frames import ACTION_KEY, _action_input, _heading_output, _probabilistic
-from plume_rl.modules.mlp import _Cat, _gaussian_head, _mlp
+from plume_rl.modules.mlp import _Cat, _CatThen, _gaussian_head, _mlp
 
 __all__ = ["lstm_actor", "lstm_critic", "lstm_gaussian_actor", "lstm_value", "make_primers"]
 
@@ -63,6 +63,7 @@ def lstm_actor(
     activation: type[nn.Module] = nn.ReLU,
     rec_key: str = "actor_rec",
     frame: str = "absolute",
+    shortcut: bool = False,
 ) -> TensorDictSequential:
     """The paper's actor LSTM: an LSTM with ``num_layers`` (2) layers, then a nonlinear output layer to a heading.
 
@@ -76,15 +77,22 @@ def lstm_actor(
         rec_key: Where the recurrent state lives: ``(rec_key, "h")``, ``(rec_key, "c")``, each
             ``(*B, num_layers, hidden_size)``.
         frame: ``"absolute"`` or ``"upflow"`` (see :mod:`plume_rl.modules.frames`; reads ``flow`` too).
+        shortcut: The head reads the current observation beside the LSTM's output (``[h_t, o_t]``), so that what the
+            present step shows needs no trip through the recurrence (the current-observation shortcut of Ni et al.
+            2022's recurrent TD3).
 
     Returns:
         A module reading ``in_key``, ``is_init`` and the state, writing ``actor_embed``, ``action_param``, ``action``
         and ``("next", rec_key, "h" / "c")``.
     """
     embed = f"{rec_key.removesuffix('_rec')}_embed"
+    if shortcut:
+        net, head_in = _CatThen(_mlp(hidden_size + obs_dim, 1, head, activation)), [embed, in_key]
+    else:  # the paper's (and earlier policy files') layout
+        net, head_in = _mlp(hidden_size, 1, head, activation), [embed]
     return TensorDictSequential(
         _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
-        TensorDictModule(_mlp(hidden_size, 1, head, activation), in_keys=[embed], out_keys=["action_param"]),
+        TensorDictModule(net, in_keys=head_in, out_keys=["action_param"]),
         *_heading_output(frame),
     )
 

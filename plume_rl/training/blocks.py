@@ -102,6 +102,7 @@ def ddpg_networks(
     layer_norm: bool = False,
     frame: str = "absolute",
     privileged_critic: bool = False,
+    shortcut: bool = False,
     device: str = "cpu",
 ) -> tuple[torch.nn.Module, QCritic, str, dict[str, Any]]:
     """The deterministic actor and the Q critic of the DDPG / TD3 recipes, with their primers appended to ``env``.
@@ -109,15 +110,20 @@ def ddpg_networks(
     The MLP networks read ``observation`` (plus ``history`` when the env has it); the LSTM actor (the paper's two
     layers and a head) and the critic's LSTM trunk read ``observation``. With ``privileged_critic`` the critic is an
     MLP (no trunk, for the LSTM actor too) that also reads :data:`~plume_rl.transforms.SOURCE_OFFSET_KEY` (build
-    ``env`` with ``training_env(privileged=True)``).
+    ``env`` with ``training_env(privileged=True)``). With ``shortcut`` the LSTM actor's head and the trunk critic's Q
+    heads also read the current observation (:func:`~plume_rl.modules.lstm_actor`).
 
     Returns:
         ``(actor, critic, builder, actor_kwargs)``: the policy-file builder (``module:function``) and its arguments.
     """
+    if shortcut and not recurrent:
+        raise ValueError("shortcut is for the LSTM networks: the MLP ones read the observation already")
     in_key = ["observation", "history"] if "history" in env.observation_spec.keys() else "observation"
     obs_dim = input_dim(env, in_key)
     if recurrent:
         kwargs = dict(obs_dim=obs_dim, hidden_size=lstm_hidden, num_layers=actor_layers, head=list(hidden), frame=frame)
+        if shortcut:  # only when set, so that other policy files keep the paper's arguments
+            kwargs["shortcut"] = True
         actor, builder = lstm_actor(**kwargs), "plume_rl.modules:lstm_actor"
     else:
         kwargs = dict(obs_dim=obs_dim, in_key=in_key, hidden=list(hidden), frame=frame)
@@ -138,6 +144,7 @@ def ddpg_networks(
         num_q=num_q,
         layer_norm=layer_norm,
         frame=frame,
+        shortcut=shortcut and not privileged_critic,
     )
     for primer in make_primers(actor, critic):  # the recurrent states travel with the data
         env.append_transform(primer)

@@ -131,6 +131,7 @@ _DDPG_ONLY = (
     "model.num_q",
     "model.layer_norm",
     "model.privileged_critic",
+    "model.shortcut",
     "pretrain.critic_steps",
     "pretrain.expert_frames",
     "pretrain.expert_floor",
@@ -144,7 +145,7 @@ _LSTM_ONLY = ("model.lstm_hidden", "model.actor_layers", "model.critic_layers")
 
 #: Keys (dotted; a section name covers its keys) each algorithm has no use for: setting one is an error at load.
 UNUSED_KEYS: dict[str, tuple[str, ...]] = {
-    "ddpg": (*_PPO_ONLY, *_LSTM_ONLY, "replay.slice_len"),
+    "ddpg": (*_PPO_ONLY, *_LSTM_ONLY, "replay.slice_len", "model.shortcut"),
     "lstm_ddpg": (*_PPO_ONLY, "env.history", "replay.n_steps"),
     "ppo": (*_DDPG_ONLY, *_LSTM_ONLY),
     "lstm_ppo": (*_DDPG_ONLY, "env.history"),

@@ -136,6 +136,8 @@ class ModelConfig:
             (:class:`~plume_rl.transforms.SourceOffset`, ground truth of the training env): an asymmetric
             actor-critic. It is then an MLP (``hidden``, or ``critic_hidden``) for the LSTM actor too, since the
             offset makes the state nearly Markov. The actor, and so the policy file, reads the observation only.
+        shortcut: LSTM DDPG: the actor's head and the critic's Q heads read the current observation beside the
+            LSTM's output (Ni et al. 2022's recurrent TD3), not only what the recurrence carries.
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -147,6 +149,7 @@ class ModelConfig:
     num_q: int = 1
     layer_norm: bool = False
     privileged_critic: bool = False
+    shortcut: bool = False
 
     def __post_init__(self) -> None:
         if not self.hidden or any(h < 1 for h in self.hidden):
