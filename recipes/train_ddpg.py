@@ -47,7 +47,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     # ---- Seeds: training seeds lie below the evaluation seeds; random, numpy and torch
     seed = seed_everything(cfg.seed)
 
-    # ---- Environment: the standard observation stack (+ the (o, a) history for the memoryless DDPG)
+    # ---- Environment: the standard observation stack (+ the window of (o, a) pairs, env.history)
     env_recipe = WorkerEnv(
         cfg.env.training_scenario(cfg.scenario),  # env.scenarios: one block of vehicles per scenario
         cfg.env.num_envs,

@@ -325,15 +325,24 @@ def test_privileged_critic_reads_the_source_offset_in_training_only(tmp_path, bu
     _outputs_ok(run_dir)
 
 
-def test_shortcut_lstm_networks_read_the_observation_in_training_and_in_the_policy_file(tmp_path):
-    run_dir, _ = train("lstm_ddpg", [*TINY, "replay.slice_len=8", "model.shortcut=true"], root=tmp_path)
+@pytest.mark.parametrize("history", [0, 2])
+def test_shortcut_lstm_networks_read_the_observation_in_training_and_in_the_policy_file(tmp_path, history):
+    overrides = [*TINY, "replay.slice_len=8", "model.shortcut=true", f"env.history={history}"]
+    run_dir, _ = train("lstm_ddpg", overrides, root=tmp_path)
     learner = Checkpointer(run_dir).load_last()["modules"]["learner"]
-    # the actor's head reads the LSTM's 64 and the observation's 9; each Q head those and the action (1)
+    # the LSTMs read the observation's 9 (and the window of 2 x (9 + 1)); the actor's head reads the LSTM's 64 and
+    # those, each Q head also the action (1)
+    width = 9 + history * 10
+    (lstm_in,) = [v.shape[-1] for k, v in learner.items() if k.startswith("actor.") and k.endswith("weight_ih_l0")]
+    assert lstm_in == width
     heads = {k: v.shape[-1] for k, v in learner.items() if k.endswith("module.0.0.weight") and "target" not in k}
-    assert sorted(heads.values()) == [64 + 9, 64 + 9 + 1], heads
+    assert sorted(heads.values()) == [64 + width, 64 + width + 1], heads
     policy_file = torch.load(run_dir / "policy.pt", weights_only=False)
     assert policy_file["builder_kwargs"]["shortcut"] is True
-    _outputs_ok(run_dir)  # the evaluation rebuilds the actor from its policy file
+    assert policy_file["builder_kwargs"].get("in_key", "observation") == (
+        ["observation", "history"] if history else "observation"
+    )
+    _outputs_ok(run_dir)  # the evaluation rebuilds the actor from its policy file and stack
 
 
 def test_privileged_critic_of_the_lstm_actor_is_an_mlp_on_observation_and_offset(tmp_path):

@@ -114,7 +114,7 @@ def test_recipe_paths_resolve_from_the_recipe_folder(tmp_path):
         ("lstm_ppo", "exploration.kind=gaussian", "exploration.kind"),
         ("ppo", "pretrain.critic_steps=5", "pretrain.critic_steps"),
         ("ddpg", "replay.slice_len=8", "replay.slice_len"),
-        ("lstm_ddpg", "env.history=2", "env.history"),
+        ("lstm_ppo", "env.history=2", "env.history"),
         ("lstm_ddpg", "optim.ppo_epochs=2", "optim.ppo_epochs"),
         ("lstm_ddpg", "replay.n_steps=3", "replay.n_steps"),
         ("ppo", "model.privileged_critic=true", "model.privileged_critic"),

@@ -15,7 +15,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 
 from plume_rl.modules.frames import ACTION_KEY, Keys, _action_input, _keys
-from plume_rl.modules.lstm import _lstm
+from plume_rl.modules.lstm import _lstm, _lstm_input
 from plume_rl.modules.mlp import _CatThen, _mlp
 
 __all__ = ["QCritic", "q_critic"]
@@ -92,7 +92,7 @@ def q_critic(
 
     Args:
         obs_dim: Width of the ``in_key`` entries.
-        in_key: The observation entry (one, for a recurrent trunk) or entries.
+        in_key: The observation entry or entries (a recurrent trunk reads them concatenated at every step).
         recurrent: An LSTM trunk over ``in_key`` (state under ``rec_key``; give the env its primer with
             :func:`~plume_rl.modules.lstm.make_primers`).
         hidden_size: LSTM hidden size.
@@ -113,12 +113,12 @@ def q_critic(
         raise ValueError(f"num_q must be >= 1, got {num_q}")
     prefix = rec_key.removesuffix("_rec")
     if recurrent:
-        if isinstance(in_key, list):
-            raise ValueError("a recurrent critic reads one observation entry")
-        trunk = _lstm(obs_dim, hidden_size, num_layers, in_key, f"{prefix}_embed", rec_key)
+        pre, lstm_in = _lstm_input(in_key, prefix)
+        lstm = _lstm(obs_dim, hidden_size, num_layers, lstm_in, f"{prefix}_embed", rec_key)
+        trunk = TensorDictSequential(*pre, lstm) if pre else lstm
         embed_keys, embed_dim = [f"{prefix}_embed"], hidden_size
         if shortcut:
-            embed_keys, embed_dim = [*embed_keys, in_key], hidden_size + obs_dim
+            embed_keys, embed_dim = [*embed_keys, *_keys(in_key)], hidden_size + obs_dim
     elif shortcut:
         raise ValueError("shortcut needs a recurrent trunk: an MLP critic reads the observation already")
     else:

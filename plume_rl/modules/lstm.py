@@ -33,7 +33,7 @@ from torch import nn
 from torchrl.envs import TensorDictPrimer
 from torchrl.modules import LSTMModule, ProbabilisticActor
 
-from plume_rl.modules.frames import ACTION_KEY, _action_input, _heading_output, _probabilistic
+from plume_rl.modules.frames import ACTION_KEY, Keys, _action_input, _heading_output, _keys, _probabilistic
 from plume_rl.modules.mlp import _Cat, _CatThen, _gaussian_head, _mlp
 
 __all__ = ["lstm_actor", "lstm_critic", "lstm_gaussian_actor", "lstm_value", "make_primers"]
@@ -53,10 +53,18 @@ def _lstm(
     )
 
 
+def _lstm_input(in_key: Keys, prefix: str) -> tuple[list[TensorDictModule], NestedKey]:
+    """The entry an LSTM reads: ``in_key`` itself, or the concatenation of several entries as ``{prefix}_input``."""
+    keys = _keys(in_key)
+    if len(keys) == 1:
+        return [], keys[0]
+    return [TensorDictModule(_Cat(), in_keys=keys, out_keys=[f"{prefix}_input"])], f"{prefix}_input"
+
+
 def lstm_actor(
     obs_dim: int,
     *,
-    in_key: NestedKey = "observation",
+    in_key: Keys = "observation",
     hidden_size: int = 64,
     num_layers: int = 2,
     head: Sequence[int] = (64,),
@@ -68,8 +76,8 @@ def lstm_actor(
     """The paper's actor LSTM: an LSTM with ``num_layers`` (2) layers, then a nonlinear output layer to a heading.
 
     Args:
-        obs_dim: Width of ``in_key``.
-        in_key: The observation entry.
+        obs_dim: Width of ``in_key`` (of its entries together).
+        in_key: The observation entry, or entries concatenated at every step (e.g. ``["observation", "history"]``).
         hidden_size: LSTM hidden size.
         num_layers: Stacked LSTM layers.
         head: Hidden widths of the MLP between the LSTM and the ``π · tanh`` output.
@@ -85,13 +93,16 @@ def lstm_actor(
         A module reading ``in_key``, ``is_init`` and the state, writing ``actor_embed``, ``action_param``, ``action``
         and ``("next", rec_key, "h" / "c")``.
     """
-    embed = f"{rec_key.removesuffix('_rec')}_embed"
+    prefix = rec_key.removesuffix("_rec")
+    embed = f"{prefix}_embed"
+    pre, lstm_in = _lstm_input(in_key, prefix)
     if shortcut:
-        net, head_in = _CatThen(_mlp(hidden_size + obs_dim, 1, head, activation)), [embed, in_key]
+        net, head_in = _CatThen(_mlp(hidden_size + obs_dim, 1, head, activation)), [embed, *_keys(in_key)]
     else:  # the paper's (and earlier policy files') layout
         net, head_in = _mlp(hidden_size, 1, head, activation), [embed]
     return TensorDictSequential(
-        _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
+        *pre,
+        _lstm(obs_dim, hidden_size, num_layers, lstm_in, embed, rec_key),
         TensorDictModule(net, in_keys=head_in, out_keys=["action_param"]),
         *_heading_output(frame),
     )

@@ -107,11 +107,12 @@ def ddpg_networks(
 ) -> tuple[torch.nn.Module, QCritic, str, dict[str, Any]]:
     """The deterministic actor and the Q critic of the DDPG / TD3 recipes, with their primers appended to ``env``.
 
-    The MLP networks read ``observation`` (plus ``history`` when the env has it); the LSTM actor (the paper's two
-    layers and a head) and the critic's LSTM trunk read ``observation``. With ``privileged_critic`` the critic is an
-    MLP (no trunk, for the LSTM actor too) that also reads :data:`~plume_rl.transforms.SOURCE_OFFSET_KEY` (build
-    ``env`` with ``training_env(privileged=True)``). With ``shortcut`` the LSTM actor's head and the trunk critic's Q
-    heads also read the current observation (:func:`~plume_rl.modules.lstm_actor`).
+    The networks read ``observation``, plus ``history`` when the env has it: the MLPs as one input, the LSTM actor
+    (the paper's two layers and a head) and the critic's LSTM trunk concatenated at every step. With
+    ``privileged_critic`` the critic is an MLP (no trunk, for the LSTM actor too) that also reads
+    :data:`~plume_rl.transforms.SOURCE_OFFSET_KEY` (build ``env`` with ``training_env(privileged=True)``). With
+    ``shortcut`` the LSTM actor's head and the trunk critic's Q heads also read the current observation
+    (:func:`~plume_rl.modules.lstm_actor`).
 
     Returns:
         ``(actor, critic, builder, actor_kwargs)``: the policy-file builder (``module:function``) and its arguments.
@@ -122,6 +123,8 @@ def ddpg_networks(
     obs_dim = input_dim(env, in_key)
     if recurrent:
         kwargs = dict(obs_dim=obs_dim, hidden_size=lstm_hidden, num_layers=actor_layers, head=list(hidden), frame=frame)
+        if isinstance(in_key, list):  # a window of (o, a) pairs beside the observation at every step
+            kwargs["in_key"] = in_key
         if shortcut:  # only when set, so that other policy files keep the paper's arguments
             kwargs["shortcut"] = True
         actor, builder = lstm_actor(**kwargs), "plume_rl.modules:lstm_actor"

@@ -146,7 +146,7 @@ _LSTM_ONLY = ("model.lstm_hidden", "model.actor_layers", "model.critic_layers")
 #: Keys (dotted; a section name covers its keys) each algorithm has no use for: setting one is an error at load.
 UNUSED_KEYS: dict[str, tuple[str, ...]] = {
     "ddpg": (*_PPO_ONLY, *_LSTM_ONLY, "replay.slice_len", "model.shortcut"),
-    "lstm_ddpg": (*_PPO_ONLY, "env.history", "replay.n_steps"),
+    "lstm_ddpg": (*_PPO_ONLY, "replay.n_steps"),
     "ppo": (*_DDPG_ONLY, *_LSTM_ONLY),
     "lstm_ppo": (*_DDPG_ONLY, "env.history"),
 }

@@ -38,7 +38,8 @@ class EnvConfig:
 
     Attributes:
         num_envs: Parallel vehicles ``B``.
-        history: ``(o, a)`` pairs in the ``history`` entry (the memoryless DDPG's input); 0 for none.
+        history: ``(o, a)`` pairs in the ``history`` entry (the MLP DDPG's input; the LSTM DDPG reads it beside the
+            observation at every step); 0 for none.
         window: Steps over which the course feature is measured.
         extra_features: Optional observation features appended to ``observation``, beyond the paper's
             (:data:`~plume_rl.transforms.EXTRA_FEATURES`: ``ever_detected``, ``detection_offset``), in the training
