@@ -34,6 +34,7 @@ collector:
   frames_per_batch: 1024
   total_frames: 200704       # 196 batches
   init_random_frames: 4096
+  checkpoint_every: 50       # batches; each checkpoint also saves the replay buffer (0.9 GB: the 8-step windows)
 replay:
   capacity: 300000
   slice_len: 8

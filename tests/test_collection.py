@@ -185,7 +185,7 @@ def test_lstm_ppo_recipe_on_two_ray_actors(tmp_path, monkeypatch):
 
 def test_a_run_with_two_collector_processes_is_reproducible(tmp_path):
     # each worker's process is seeded (its exploration noise too): the same seed gives the same policy
-    over = [*TINY, "collector.workers=2"]
+    over = [*TINY, "collector.workers=2", "collector.init_random_frames=0"]  # the actor acts and learns from the start
     states = []
     for name in ("a", "b"):
         run_dir, _ = train("lstm_ddpg", over, root=tmp_path / name)

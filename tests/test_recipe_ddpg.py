@@ -330,9 +330,9 @@ def test_shortcut_lstm_networks_read_the_observation_in_training_and_in_the_poli
     overrides = [*TINY, "replay.slice_len=8", "model.shortcut=true", f"env.history={history}"]
     run_dir, _ = train("lstm_ddpg", overrides, root=tmp_path)
     learner = Checkpointer(run_dir).load_last()["modules"]["learner"]
-    # the LSTMs read the observation's 9 (and the window of 2 x (9 + 1)); the actor's head reads the LSTM's 64 and
-    # those, each Q head also the action (1)
-    width = 9 + history * 10
+    # the LSTMs read the observation's 9 + 2 (the recipe's detection_offset) and the window of history x (11 + 1);
+    # the actor's head reads the LSTM's 64 and those, each Q head also the action (1)
+    width = 11 + history * 12
     (lstm_in,) = [v.shape[-1] for k, v in learner.items() if k.startswith("actor.") and k.endswith("weight_ih_l0")]
     assert lstm_in == width
     heads = {k: v.shape[-1] for k, v in learner.items() if k.endswith("module.0.0.weight") and "target" not in k}
@@ -349,5 +349,6 @@ def test_privileged_critic_of_the_lstm_actor_is_an_mlp_on_observation_and_offset
     run_dir, _ = train("lstm_ddpg", [*TINY, "replay.slice_len=8", "model.privileged_critic=true"], root=tmp_path)
     learner = Checkpointer(run_dir).load_last()["modules"]["learner"]
     assert not any(k.startswith("critic.trunk") for k in learner)  # no LSTM trunk, no stored critic state
-    assert learner["critic.heads.0.module.0.module.0.0.weight"].shape[-1] == 9 + 2 + 1
+    # observation (9 + the recipe's detection_offset, 2) + history (8 x 12) + source offset (2) + action (1)
+    assert learner["critic.heads.0.module.0.module.0.0.weight"].shape[-1] == 11 + 96 + 2 + 1
     _outputs_ok(run_dir)

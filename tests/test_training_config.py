@@ -8,11 +8,11 @@ from plume_rl.training.recipe import RecipeConfig, available_recipes, load_recip
 
 def test_builtin_recipes_load_with_the_papers_defaults():
     names = available_recipes()
-    assert set(names) >= {"ddpg", "lstm_ddpg", "lstm_ddpg_supervised", "ppo", "lstm_ppo"}
+    assert set(names) >= {"ddpg", "lstm_ddpg", "lstm_ddpg_paper", "lstm_ddpg_supervised", "ppo", "lstm_ppo"}
     for name in names:
         cfg = load_recipe(name)
         assert isinstance(cfg, RecipeConfig) and cfg.name == name
-    paper = load_recipe("lstm_ddpg")
+    paper = load_recipe("lstm_ddpg_paper")  # Algorithm 2 as the paper gives it (lstm_ddpg: the one that learns)
     o = paper.optim
     assert (o.lr_actor, o.lr_critic, o.gamma, o.batch_size) == (1e-5, 1e-4, 0.95, 32)
     assert (paper.model.actor_layers, paper.model.critic_layers) == (2, 3) and paper.recurrent
