@@ -24,9 +24,10 @@ __all__ = ["QCritic", "q_critic"]
 class QCritic(nn.Module):
     """``num_q`` Q-functions on a shared view of the history: an optional LSTM trunk, then Q heads ``Q_j(z, a)``.
 
-    The trunk (an ``LSTMModule``, or ``None`` for the MLP critic) reads the observation only, so it can run during
-    collection and store its recurrent state with the data, like the actor's. The heads read the trunk's embedding
-    ``z`` (or the observation entries themselves without a trunk) and the action's features. Q at another action is
+    The trunk (an ``LSTMModule``, after a concatenation when it reads several entries, or ``None`` for the MLP
+    critic) reads the observation entries only, so it can run during collection and store its recurrent state with
+    the data, like the actor's. The heads read the trunk's embedding ``z`` (with ``shortcut``, the observation
+    entries too; without a trunk, the entries themselves) and the action's features. Q at another action is
     then a head evaluation on the same ``z``, without unrolling the trunk again
     (:class:`plume_rl.training.td3.TD3Learner`).
 
