@@ -3,6 +3,7 @@
     python benchmarks/learner.py                                   # every DDPG recipe, the reference update too
     python benchmarks/learner.py --recipes lstm_ddpg_supervised --repeats 50
     python benchmarks/learner.py --train-frames 20000              # + a short training run per recipe (frames/s)
+    python benchmarks/learner.py --recipes lstm_ddpg --set "model.hidden=[128, 128]"   # a variant, by overrides
 
 For each recipe it builds the recipe's env, networks, exploration and learner with the same blocks the recipe script
 uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with the exploring policy, and prints:
@@ -87,8 +88,8 @@ def _reference_update(cfg, env, batch_flat) -> callable:
     return update
 
 
-def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> dict:
-    cfg = load_recipe(recipe)
+def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int, overrides: list[str] = ()) -> dict:
+    cfg = load_recipe(recipe, overrides)
     o, x = cfg.optim, cfg.exploration
     env = training_env(
         cfg.scenario,
@@ -155,14 +156,14 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int) -> 
         ]
         bare = ["pretrain.episodes=0", "pretrain.demos=null"]
         with tempfile.TemporaryDirectory() as root:
-            _, summary = train(recipe, over + bare, root=root)
+            _, summary = train(recipe, [*overrides, *over, *bare], root=root)
         out["train_fps"] = summary["training"]["frames_per_s"]
         if cfg.pretrain.enabled:  # the recipe's own loop: expert share, BC term, DAgger labels; a token pretraining
             token = ["pretrain.episodes=200", "pretrain.bc_steps=50", "pretrain.critic_steps=20"]
             if cfg.pretrain.dagger_rounds:
                 token += ["pretrain.dagger_rounds=1", "pretrain.dagger_frames=2048", "pretrain.dagger_bc_steps=20"]
             with tempfile.TemporaryDirectory() as root:
-                _, summary = train(recipe, over + token, root=root)
+                _, summary = train(recipe, [*overrides, *over, *token], root=root)
             out["recipe_fps"] = summary["training"]["frames_per_s"]
     return out
 
@@ -174,11 +175,14 @@ def main() -> None:
     parser.add_argument("--collect-frames", type=int, default=16384, help="frames collected to fill the buffer")
     parser.add_argument("--train-frames", type=int, default=0, help="frames of a short training run (0: none)")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="overrides for every recipe")
     args = parser.parse_args()
+    for recipe in args.recipes:  # every config error before any measurement
+        load_recipe(recipe, args.set)
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {args.threads} threads; medians of {args.repeats} updates")
+    print(f"torch {torch.__version__}, {args.threads} threads; medians of {args.repeats} updates; overrides {args.set}")
     for recipe in args.recipes:
-        r = bench(recipe, args.repeats, args.collect_frames, args.train_frames)
+        r = bench(recipe, args.repeats, args.collect_frames, args.train_frames, args.set)
         line = f"{r['recipe']:<22} batch {r['batch']:<8} update {r['update_ms']:6.1f} ms"
         if "reference_ms" in r:
             line += f" (reference {r['reference_ms']:6.1f} ms, {r['reference_ms'] / r['update_ms']:.1f}x)"

@@ -375,12 +375,13 @@ def find_config(name_or_path: str | os.PathLike, search_dir: str | os.PathLike, 
 
 def load_config(
     schema: type[T],
-    config: str | os.PathLike | T,
+    config: str | os.PathLike | T | Mapping[str, Any],
     *,
     search_dir: str | os.PathLike,
     what: str,
     overrides: Mapping[str, Any] | Sequence[str] = (),
     check_data: Callable[[dict[str, Any], str], None] | None = None,
+    source: str | None = None,
 ) -> tuple[T, str]:
     """Loads a config file into its schema: the one loader of scenarios and recipes.
 
@@ -389,14 +390,16 @@ def load_config(
 
     Args:
         schema: The dataclass schema.
-        config: A built-in name (a file in ``search_dir``), a path to a ``.yaml`` / ``.yml`` file, or an instance of
-            ``schema`` (checked again with the overrides; it keeps its ``base_dir``).
+        config: A built-in name (a file in ``search_dir``), a path to a ``.yaml`` / ``.yml`` file, an instance of
+            ``schema`` (checked again with the overrides; it keeps its ``base_dir``), or data already read (a run's
+            saved config: it keeps the ``base_dir`` it holds, ``"."`` if none).
         search_dir: The folder of the built-ins.
         what: What the config is, as errors name it (``scenario``, ``recipe``).
         overrides: Values merged over the file's (:func:`merge`): a nested mapping, named in errors by its keys, or
             ``KEY=VALUE`` items (:func:`parse_overrides`), named by the items.
         check_data: Called with the merged data and its source before the schema is built (checks the schema
             cannot express).
+        source: How errors name data given as a mapping (default ``"<mapping>"``).
 
     Returns:
         The config and its source, as errors name it: the file, plus the overrides if any.
@@ -408,11 +411,16 @@ def load_config(
     """
     if isinstance(config, schema):
         data, source, base = to_dict(config), "overrides", config.base_dir  # type: ignore[attr-defined]
+    elif isinstance(config, Mapping):
+        data = dict(config)
+        source, base = source or "<mapping>", str(data.pop("base_dir", "."))
     else:
         path = find_config(config, search_dir, what=what)  # type: ignore[arg-type]
         data, source, base = load_yaml(path), str(path), str(path.resolve().parent)
         if "base_dir" in data:
-            raise ConfigError.at("base_dir", source, "unknown key (it is set by the loader)")
+            raise ConfigError.at(
+                "base_dir", source, "unknown key (it is set by the loader; a run's config.yaml: give its run folder)"
+            )
     if overrides:
         if isinstance(overrides, Mapping):
             extra, named = dict(overrides), sorted(overrides)

@@ -153,3 +153,31 @@ def test_fused_plume_loops_are_for_the_training_env_only(monkeypatch):
     monkeypatch.setattr(plume_rl.physics.fused, "AVAILABLE", False)
     with pytest.raises(ConfigError, match=r"'env.fused'.*needs Numba"):
         load_recipe("lstm_ddpg", ["env.fused=true"])
+
+
+@pytest.mark.parametrize("recipe", available_recipes())
+def test_a_run_folder_loads_back_as_its_recipe(tmp_path, recipe):
+    from plume_rl.runs import save_config
+
+    cfg = load_recipe(recipe, ["seed=7"])
+    save_config(tmp_path, to_dict(cfg))  # what `plume-rl train` saves in every run folder
+    assert load_recipe(tmp_path) == cfg
+    assert load_recipe(tmp_path / "config.yaml") == cfg
+    again = load_recipe(tmp_path, ["seed=3", "optim.gamma=0.9"])
+    assert (again.seed, again.optim.gamma, again.name) == (3, 0.9, cfg.name)
+
+
+def test_a_run_folder_is_checked_like_a_recipe(tmp_path):
+    from plume_rl.runs import save_config
+
+    with pytest.raises(FileNotFoundError, match="no config.yaml"):
+        load_recipe(tmp_path)
+    data = to_dict(load_recipe("ddpg"))
+    data["replay"]["slice_len"] = 4  # an edited saved config: a key ddpg does not use, not at its default
+    save_config(tmp_path, data)
+    with pytest.raises(ConfigError, match=r"'replay.slice_len' in .*config.yaml.*not used by algorithm"):
+        load_recipe(tmp_path)
+    copied = tmp_path / "copy" / "config.yaml"
+    copied.parent.mkdir()
+    copied.write_text((tmp_path / "config.yaml").read_text().replace("slice_len: 4", "slice_len: 32"))
+    assert load_recipe(copied).name == "ddpg"

@@ -104,7 +104,12 @@ def add_train(sub: argparse._SubParsersAction) -> None:
         description="Trains RECIPE (default lstm_ddpg_supervised) with KEY=VALUE overrides, e.g. "
         "'plume-rl train lstm_ddpg optim.lr_actor=3e-4 collector.total_frames=50000'.",
     )
-    tr.add_argument("recipe", nargs="?", default=None, help=f"one of {', '.join(available_recipes())}, or a YAML path")
+    tr.add_argument(
+        "recipe",
+        nargs="?",
+        default=None,
+        help=f"one of {', '.join(available_recipes())}, a YAML path, or a run folder (its saved config)",
+    )
     tr.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="recipe values to replace")
     tr.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue a run from its last checkpoint")
     tr.add_argument("--root", default="runs/train", help="where new run folders go (default: runs/train)")

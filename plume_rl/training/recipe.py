@@ -183,13 +183,19 @@ def available_recipes() -> list[str]:
 
 
 def load_recipe(recipe: str | os.PathLike, overrides: list[str] | tuple[str, ...] = ()) -> RecipeConfig:
-    """Loads a recipe by built-in name or YAML path, applies overrides, and checks everything that can be checked.
+    """Loads a recipe by built-in name, YAML path or run folder, applies overrides, and checks everything it can.
+
+    A run folder (one that holds the ``config.yaml`` every run saves) gives that run's resolved config back as a
+    recipe: the same run again, or with overrides (``seed=3``). The keys its algorithm does not use, which the saved
+    config holds at their defaults, are left out; its relative paths are still taken from the original recipe's
+    folder.
 
     Beyond the schema, it checks that the scenario exists and validates with ``env.overrides``, that the
     demonstration folder exists when given, and that ``pretrain.expert`` is a known policy.
 
     Args:
-        recipe: A built-in name (:func:`available_recipes`) or a path to a YAML file.
+        recipe: A built-in name (:func:`available_recipes`), a path to a YAML file, or a run folder (or its
+            ``config.yaml``).
         overrides: ``key=value`` items (:func:`plume_rl.config.parse_overrides`).
 
     Returns:
@@ -199,11 +205,56 @@ def load_recipe(recipe: str | os.PathLike, overrides: list[str] | tuple[str, ...
         FileNotFoundError: If the recipe, the scenario or the demonstration folder does not exist.
         ConfigError: On an unknown key, a wrong type or an impossible value; the message names the key and file.
     """
+    run = _run_folder(recipe)
+    source = None
+    if run is not None:
+        from plume_rl.runs import load_config as load_run_config
+
+        source, recipe = str(run / "config.yaml"), _drop_unused(load_run_config(run))
     cfg, source = load_config(
-        RecipeConfig, recipe, search_dir=recipe_dir(), what="recipe", overrides=tuple(overrides), check_data=_check_used
+        RecipeConfig,
+        recipe,
+        search_dir=recipe_dir(),
+        what="recipe",
+        overrides=tuple(overrides),
+        check_data=_check_used,
+        source=source,
     )
     _check_references(cfg, source)
     return cfg
+
+
+def _run_folder(recipe: str | os.PathLike) -> Path | None:
+    """The run folder ``recipe`` names (the folder, or its saved ``config.yaml``), or None if it names none."""
+    path = Path(recipe)
+    if path.is_dir():
+        if not (path / "config.yaml").is_file():
+            raise FileNotFoundError(f"recipe {str(recipe)!r}: a folder, but no run folder (no config.yaml in it)")
+        return path
+    if path.name == "config.yaml" and path.is_file():
+        from plume_rl.config import load_yaml
+
+        if "base_dir" in load_yaml(path):  # saved by a run (a recipe file may not set it)
+            return path.parent
+    return None
+
+
+def _drop_unused(data: dict[str, Any]) -> dict[str, Any]:
+    """A saved config without the keys its algorithm does not use (:data:`UNUSED_KEYS`) that hold their defaults.
+
+    One that holds another value (an edited file) stays, for the loader to name.
+    """
+    from plume_rl.config import to_dict
+
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    defaults = to_dict(RecipeConfig(name="defaults", algorithm="ddpg"))
+    for key in UNUSED_KEYS.get(data.get("algorithm"), ()):
+        section, _, leaf = key.partition(".")
+        where, default = (data, defaults) if not leaf else (data.get(section), defaults[section])
+        name = leaf or section
+        if isinstance(where, dict) and name in where and where[name] == default[name]:
+            del where[name]
+    return data
 
 
 def _check_references(cfg: RecipeConfig, source: str) -> None:
