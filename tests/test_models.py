@@ -144,6 +144,35 @@ def test_shortcut_heads_read_the_current_observation_beside_the_lstm():
         q_critic(OBS, shortcut=True)
 
 
+@pytest.mark.parametrize("recurrent", [False, True])
+def test_the_selecting_lstm_gives_torchrls_lstm_module_numbers(recurrent):
+    from torchrl.modules import LSTMModule
+
+    from plume_rl.modules.lstm import _lstm
+
+    torch.manual_seed(0)
+    lean = _lstm(5, 8, 2, "x", "y", "rec")
+    ref = LSTMModule(input_size=5, hidden_size=8, num_layers=2, in_keys=lean.in_keys, out_keys=lean.out_keys)
+    ref.load_state_dict(lean.state_dict())
+    batch = (3, 6) if recurrent else (3,)
+    is_init = torch.rand(*batch, 1) < 0.3
+    td = TensorDict(
+        {
+            "x": torch.randn(*batch, 5),
+            "is_init": is_init,
+            "rec": {"h": torch.randn(*batch, 2, 8), "c": torch.randn(*batch, 2, 8)},
+            "other": torch.arange(math.prod(batch)).reshape(batch),  # an entry neither reads
+            "next": {"reward": torch.randn(*batch, 1)},
+        },
+        batch_size=batch,
+    )
+    with set_recurrent_mode(recurrent):
+        a, b = lean(td.clone()), ref(td.clone())
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for key in b.keys(True, True):
+        assert torch.equal(a[key], b[key]), key
+
+
 def test_lstm_actor_resets_at_is_init_and_matches_recurrent_mode():
     actor = lstm_actor(OBS, hidden_size=16, head=(16,))
     env = _recurrent_env(actor, max_steps=12)

@@ -27,7 +27,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential, dispatch
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.envs import TensorDictPrimer
@@ -39,12 +40,27 @@ from plume_rl.modules.mlp import _Cat, _CatThen, _gaussian_head, _mlp
 __all__ = ["lstm_actor", "lstm_critic", "lstm_gaussian_actor", "lstm_value", "make_primers"]
 
 
+class _SelectedLSTM(LSTMModule):
+    """An ``LSTMModule`` that runs on the entries it reads only, then writes its outputs back: the same numbers.
+
+    ``LSTMModule.forward`` reshapes the whole tensordict it is given (to ``[B, 1]`` at every collection step, and
+    back), and a collector's tensordict holds every entry of the env and the policy; selecting first leaves it the
+    four it needs.
+    """
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        sub = tensordict.select(*self.in_keys, "is_init", strict=False)
+        out = super().forward(sub)
+        return tensordict.update(out.select(*self.out_keys))
+
+
 def _lstm(
     input_size: int, hidden_size: int, num_layers: int, in_key: NestedKey, out_key: NestedKey, rec_key: str
 ) -> LSTMModule:
     """An LSTMModule with its state under ``rec_key`` (``(rec_key, "h")``, ``(rec_key, "c")``)."""
     h, c = (rec_key, "h"), (rec_key, "c")
-    return LSTMModule(
+    return _SelectedLSTM(
         input_size=input_size,
         hidden_size=hidden_size,
         num_layers=num_layers,
