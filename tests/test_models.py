@@ -144,8 +144,8 @@ def test_shortcut_heads_read_the_current_observation_beside_the_lstm():
         q_critic(OBS, shortcut=True)
 
 
-@pytest.mark.parametrize("recurrent", [False, True])
-def test_the_selecting_lstm_gives_torchrls_lstm_module_numbers(recurrent):
+@pytest.mark.parametrize(("recurrent", "state"), [(False, True), (False, False), (True, True)])
+def test_the_selecting_lstm_gives_torchrls_lstm_module_numbers(recurrent, state):
     from torchrl.modules import LSTMModule
 
     from plume_rl.modules.lstm import _lstm
@@ -166,6 +166,8 @@ def test_the_selecting_lstm_gives_torchrls_lstm_module_numbers(recurrent):
         },
         batch_size=batch,
     )
+    if not state:  # a first step: no state yet
+        del td["rec"]
     with set_recurrent_mode(recurrent):
         a, b = lean(td.clone()), ref(td.clone())
     assert set(a.keys(True, True)) == set(b.keys(True, True))

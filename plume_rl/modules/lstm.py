@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential, dispatch
 from tensordict.utils import NestedKey
@@ -41,18 +42,42 @@ __all__ = ["lstm_actor", "lstm_critic", "lstm_gaussian_actor", "lstm_value", "ma
 
 
 class _SelectedLSTM(LSTMModule):
-    """An ``LSTMModule`` that runs on the entries it reads only, then writes its outputs back: the same numbers.
+    """An ``LSTMModule`` that touches only the entries it reads and writes: the same numbers, less bookkeeping.
 
     ``LSTMModule.forward`` reshapes the whole tensordict it is given (to ``[B, 1]`` at every collection step, and
-    back), and a collector's tensordict holds every entry of the env and the policy; selecting first leaves it the
-    four it needs.
+    back), and a collector's tensordict holds every entry of the env and the policy. One step (outside recurrent
+    mode) is computed here on the tensors themselves, as ``LSTMModule`` computes it: the state zeroed where
+    ``is_init``, one ``nn.LSTM`` step, the next state written under ``next``. Sequences (recurrent mode) go to
+    ``LSTMModule`` on a tensordict of the four entries it reads.
     """
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        sub = tensordict.select(*self.in_keys, "is_init", strict=False)
+        if not self.recurrent_mode:
+            return self._one_step(tensordict)
+        sub = tensordict.select(*self.in_keys, strict=False)
         out = super().forward(sub)
         return tensordict.update(out.select(*self.out_keys))
+
+    def _one_step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        (x_key, h_key, c_key, init_key), (y_key, h_next, c_next) = self.in_keys, self.out_keys
+        x = tensordict.get(x_key)
+        batch, layers, width = x.shape[:-1], self.lstm.num_layers, self.lstm.hidden_size
+        n = batch.numel()
+        h, c = tensordict.get(h_key, None), tensordict.get(c_key, None)
+        if h is None or c is None:
+            h = c = x.new_zeros(n, layers, width)
+        else:  # a new episode starts from zeros
+            fresh = tensordict.get(init_key).reshape(n, 1, 1)
+            h = torch.where(fresh, torch.zeros((), dtype=h.dtype), h.reshape(n, layers, width))
+            c = torch.where(fresh, torch.zeros((), dtype=c.dtype), c.reshape(n, layers, width))
+        y, (h, c) = self.lstm(
+            x.reshape(n, 1, x.shape[-1]), (h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous())
+        )
+        tensordict.set(y_key, y.reshape(*batch, width))
+        tensordict.set(h_next, h.transpose(0, 1).reshape(*batch, layers, width))
+        tensordict.set(c_next, c.transpose(0, 1).reshape(*batch, layers, width))
+        return tensordict
 
 
 def _lstm(
