@@ -3,7 +3,7 @@
 import pytest
 
 from plume_rl.config import ConfigError, parse_overrides, to_dict
-from plume_rl.training.recipe import RecipeConfig, available_recipes, load_recipe
+from plume_rl.training.recipe import RecipeConfig, available_recipes, load_recipe, recipe_dir
 
 
 def test_builtin_recipes_load_with_the_papers_defaults():
@@ -167,11 +167,14 @@ def test_a_run_folder_loads_back_as_its_recipe(tmp_path, recipe):
     assert (again.seed, again.optim.gamma, again.name) == (3, 0.9, cfg.name)
 
 
-def test_a_run_folder_is_checked_like_a_recipe(tmp_path):
+def test_a_run_folder_is_checked_like_a_recipe(tmp_path, monkeypatch):
     from plume_rl.runs import save_config
 
     with pytest.raises(FileNotFoundError, match="no config.yaml"):
         load_recipe(tmp_path)
+    (tmp_path / "ddpg").mkdir()
+    monkeypatch.chdir(tmp_path)  # a folder named like a built-in: the name is the built-in
+    assert load_recipe("ddpg") == load_recipe(recipe_dir() / "ddpg.yaml")
     data = to_dict(load_recipe("ddpg"))
     data["replay"]["slice_len"] = 4  # an edited saved config: a key ddpg does not use, not at its default
     save_config(tmp_path, data)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from plume_rl.config import ConfigError, available_configs, check, load_config
+from plume_rl.config import ConfigError, available_configs, check, load_config, load_yaml, to_dict
 from plume_rl.training.sections import (
     CollectorConfig,
     EnvConfig,
@@ -209,8 +209,9 @@ def load_recipe(recipe: str | os.PathLike, overrides: list[str] | tuple[str, ...
     source = None
     if run is not None:
         from plume_rl.runs import load_config as load_run_config
+        from plume_rl.runs.dirs import CONFIG_FILE
 
-        source, recipe = str(run / "config.yaml"), _drop_unused(load_run_config(run))
+        source, recipe = str(run / CONFIG_FILE), _drop_unused(load_run_config(run))
     cfg, source = load_config(
         RecipeConfig,
         recipe,
@@ -225,17 +226,21 @@ def load_recipe(recipe: str | os.PathLike, overrides: list[str] | tuple[str, ...
 
 
 def _run_folder(recipe: str | os.PathLike) -> Path | None:
-    """The run folder ``recipe`` names (the folder, or its saved ``config.yaml``), or None if it names none."""
-    path = Path(recipe)
-    if path.is_dir():
-        if not (path / "config.yaml").is_file():
-            raise FileNotFoundError(f"recipe {str(recipe)!r}: a folder, but no run folder (no config.yaml in it)")
-        return path
-    if path.name == "config.yaml" and path.is_file():
-        from plume_rl.config import load_yaml
+    """The run folder ``recipe`` names (the folder, or its saved ``config.yaml``), or None if it names none.
 
-        if "base_dir" in load_yaml(path):  # saved by a run (a recipe file may not set it)
-            return path.parent
+    A built-in name stays a built-in, even where a folder of that name is at hand.
+    """
+    from plume_rl.runs.dirs import CONFIG_FILE
+
+    path = Path(recipe)
+    if str(recipe) in available_recipes():
+        return None
+    if path.is_dir():
+        if not (path / CONFIG_FILE).is_file():
+            raise FileNotFoundError(f"recipe {str(recipe)!r}: a folder, but no run folder (no {CONFIG_FILE} in it)")
+        return path
+    if path.name == CONFIG_FILE and path.is_file() and "base_dir" in load_yaml(path):  # a recipe may not set it
+        return path.parent
     return None
 
 
@@ -244,8 +249,6 @@ def _drop_unused(data: dict[str, Any]) -> dict[str, Any]:
 
     One that holds another value (an edited file) stays, for the loader to name.
     """
-    from plume_rl.config import to_dict
-
     data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
     defaults = to_dict(RecipeConfig(name="defaults", algorithm="ddpg"))
     for key in UNUSED_KEYS.get(data.get("algorithm"), ()):
