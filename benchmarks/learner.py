@@ -2,7 +2,8 @@
 
     python benchmarks/learner.py                                   # every DDPG recipe, the reference update too
     python benchmarks/learner.py --recipes lstm_ddpg_supervised --repeats 50
-    python benchmarks/learner.py --train-frames 20000              # + a short training run per recipe (frames/s)
+    python benchmarks/learner.py --train-frames 20000              # + a short training run per recipe (frames/s),
+                                                                   #   and the reference loop beside it
     python benchmarks/learner.py --recipes lstm_ddpg --set "model.hidden=[128, 128]"   # a variant, by overrides
 
 For each recipe it builds the recipe's env, networks, exploration and learner with the same blocks the recipe script
@@ -18,7 +19,12 @@ uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with
   ``optim.updates_per_batch`` updates per batch), read from the run's summary; no pretraining. For a supervised
   recipe a second run gives the loop as the recipe runs it after a token pretraining: expert share in every batch,
   the BC term, and (with DAgger rounds) the expert labelling every step. Neither counts validation evaluations or
-  checkpoints of the replay buffer, which the recipe's own frames/s (its summary) includes.
+  checkpoints of the replay buffer, which the recipe's own frames/s (its summary) includes;
+* **reference loop** (with ``--train-frames``, LSTM recipes): the training loop issue 10 started from, rebuilt on
+  today's env and timed in the same invocation, so that the ratio does not depend on the hour (this host's speed
+  varies by up to ~1.7x): 16 vehicles on 16 plumes, the paper's actor collecting with the recipe's exploration,
+  8 reference updates per batch. Issue 10 measured that loop at ~650 frames/s; today's env and LSTM step make the
+  rebuilt one faster than it was, so the ratio is a lower bound of the speed-up.
 
 Quote medians; the machine has 2 cores and is shared (say when another job ran beside it).
 """
@@ -36,7 +42,7 @@ from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.modules import set_recurrent_mode
 
-from plume_rl.modules import input_dim, lstm_critic
+from plume_rl.modules import input_dim, lstm_critic, make_primers
 from plume_rl.training.blocks import ddpg_networks, exploration_module, stored_keys, training_env
 from plume_rl.training.losses import ddpg_loss
 from plume_rl.training.recipe import load_recipe
@@ -54,25 +60,39 @@ def _median_ms(fn, repeats: int, warmup: int = 3) -> float:
     return 1e3 * statistics.median(times)
 
 
-def _reference_update(cfg, env, batch_flat) -> callable:
-    """The pre-issue-10 update: torchrl's DDPGLoss, the paper's obs+action LSTM critic, a flat split sequence."""
+def _reference_learner(cfg, env) -> tuple[torch.nn.Module, callable]:
+    """The pre-issue-10 learner: torchrl's DDPGLoss, the paper's obs+action LSTM critic, one flat split sequence.
+
+    Returns ``(actor, update)``: ``update(batch_flat)`` is one actor and one critic step on a flat ``[N]`` batch of
+    slices (``is_init`` at each slice's start), the critic's 3-layer state zero at each.
+    """
     m, o = cfg.model, cfg.optim
     from plume_rl.modules import lstm_actor
 
     obs_dim = input_dim(env, "observation")
     actor = lstm_actor(obs_dim, hidden_size=m.lstm_hidden, num_layers=m.actor_layers, head=m.hidden, frame=m.frame)
     critic = lstm_critic(obs_dim, hidden_size=m.lstm_hidden, num_layers=3, head=m.hidden, frame=m.frame)
-    td = batch_flat.copy()
-    for k in list(td.keys(True, True)):  # the reference critic keeps its state under critic_rec too
-        if isinstance(k, tuple) and "critic_rec" in k:
-            td.set(k, torch.zeros(*td.batch_size, 3, m.lstm_hidden))
-    with torch.no_grad():
-        critic(actor(td[:1].clone()))
-    loss, target = ddpg_loss(actor, critic, gamma=o.gamma, tau=o.tau)
-    opt_a = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=o.lr_actor)
-    opt_c = torch.optim.Adam(loss.value_network_params.values(True, True), lr=o.lr_critic)
 
-    def update():
+    def with_critic_state(batch_flat):
+        td = batch_flat.copy()
+        for k in list(td.keys(True, True)):  # the reference critic keeps its state under critic_rec
+            if isinstance(k, tuple) and "critic_rec" in k:
+                td.del_(k)
+        for k in (("critic_rec", "h"), ("critic_rec", "c"), ("next", "critic_rec", "h"), ("next", "critic_rec", "c")):
+            td.set(k, torch.zeros(*td.batch_size, 3, m.lstm_hidden))
+        return td
+
+    loss = target = opt_a = opt_c = None
+
+    def update(batch_flat):
+        nonlocal loss, target, opt_a, opt_c
+        td = with_critic_state(batch_flat)
+        if loss is None:  # the critic's shapes, then torchrl's loss and the optimisers, on the first batch
+            with torch.no_grad():
+                critic(actor(td[:1].clone()))
+            loss, target = ddpg_loss(actor, critic, gamma=o.gamma, tau=o.tau)
+            opt_a = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=o.lr_actor)
+            opt_c = torch.optim.Adam(loss.value_network_params.values(True, True), lr=o.lr_critic)
         b = td.unsqueeze(0)
         b.set(("next", "is_init"), b.get("is_init"))
         with set_recurrent_mode(True):
@@ -85,7 +105,40 @@ def _reference_update(cfg, env, batch_flat) -> callable:
         opt_c.step()
         target.step()
 
-    return update
+    return actor, update
+
+
+def _reference_loop(cfg, frames: int) -> float:
+    """Frames/s of the training loop issue 10 measured (~650), rebuilt on today's env and in this invocation.
+
+    16 vehicles on 16 plumes, the reference actor collecting with the recipe's exploration, and 8 reference updates
+    (:func:`_reference_learner`) of ``optim.batch_size`` slices per batch; no evaluations, no pretraining.
+    """
+    o, x = cfg.optim, cfg.exploration
+    overrides = {**cfg.env.training_overrides(), "vehicles_per_plume": 1}
+    env = training_env(
+        cfg.scenario, 16, seed=0, window=cfg.env.window, extra_features=cfg.env.extra_features, overrides=overrides
+    )
+    actor, update = _reference_learner(cfg, env)
+    for primer in make_primers(actor):
+        env.append_transform(primer)
+    explore = exploration_module(
+        x.kind, env.action_spec_unbatched, sigma_init=x.sigma_init, sigma_end=x.sigma_end, annealing_frames=1000
+    )
+    seq = cfg.replay.slice_len
+    rb = make_replay_buffer(frames + 1, None, slice_len=seq, pad=True)
+    keys, ids = [*stored_keys(env, actor)], TrajectoryIds()
+    policy = TensorDictSequential(actor, explore)
+    collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=frames)
+    t0, n = time.perf_counter(), 0
+    for data in collector:
+        rb.extend(ids.assign(data.reshape(-1)).select(*keys))
+        n += data.numel()
+        for _ in range(8):
+            update(rb.sample(o.batch_size * seq))
+    fps = n / (time.perf_counter() - t0)
+    collector.shutdown()
+    return fps
 
 
 def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int, overrides: list[str] = ()) -> dict:
@@ -142,7 +195,9 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int, ove
         "collect_fps": collect_fps,
     }
     if cfg.recurrent:
-        out["reference_ms"] = _median_ms(_reference_update(cfg, env, rb.sample(o.batch_size * seq)), repeats)
+        _, reference = _reference_learner(cfg, env)
+        flat = rb.sample(o.batch_size * seq)
+        out["reference_ms"] = _median_ms(lambda: reference(flat), repeats)
     if train_frames:
         from plume_rl.training.runner import train
 
@@ -158,6 +213,8 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int, ove
         with tempfile.TemporaryDirectory() as root:
             _, summary = train(recipe, [*overrides, *over, *bare], root=root)
         out["train_fps"] = summary["training"]["frames_per_s"]
+        if cfg.recurrent:
+            out["reference_train_fps"] = _reference_loop(cfg, train_frames)
         if cfg.pretrain.enabled:  # the recipe's own loop: expert share, BC term, DAgger labels; a token pretraining
             token = ["pretrain.episodes=200", "pretrain.bc_steps=50", "pretrain.critic_steps=20"]
             if cfg.pretrain.dagger_rounds:
@@ -191,6 +248,9 @@ def main() -> None:
             line += f"  train {r['train_fps']:6.0f} frames/s"
         if "recipe_fps" in r:
             line += f" (with the expert share, BC term and labels: {r['recipe_fps']:6.0f})"
+        if "reference_train_fps" in r:
+            ratio = r["train_fps"] / r["reference_train_fps"]
+            line += f"  reference loop {r['reference_train_fps']:6.0f} frames/s ({ratio:.1f}x)"
         print(line, flush=True)
 
 
