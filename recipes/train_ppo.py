@@ -76,9 +76,8 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
 
     # ---- networks --------------------------------------------------------------------------------------------
     if cfg.recurrent:
-        if cfg.env.history:
-            raise ValueError("lstm_ppo reads 'observation' only: set env.history=0 (the LSTM is the memory)")
-        in_key = "observation"
+        # the LSTMs read the window of (o, a) pairs beside the observation at every step when env.history > 0
+        in_key = ["observation", "history"] if cfg.env.history > 0 else "observation"
         obs_dim = input_dim(env, in_key)
         builder = "plume_rl.modules:lstm_gaussian_actor"
         actor_kwargs = {
@@ -88,6 +87,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             "num_layers": cfg.model.actor_layers,
             "head": list(cfg.model.hidden),
             "frame": cfg.model.frame,
+            **({"shortcut": True} if cfg.model.shortcut else {}),  # only when set: earlier policy files unchanged
         }
         actor = lstm_gaussian_actor(**actor_kwargs)
         value = lstm_value(
@@ -96,6 +96,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             hidden_size=cfg.model.lstm_hidden,
             num_layers=cfg.model.critic_layers,
             head=list(cfg.model.hidden),
+            shortcut=cfg.model.shortcut,
         )
         for primer in make_primers(actor, value):  # after InitTracker: states in the specs, zeroed at reset
             env.append_transform(primer)

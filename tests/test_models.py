@@ -144,6 +144,40 @@ def test_shortcut_heads_read_the_current_observation_beside_the_lstm():
         q_critic(OBS, shortcut=True)
 
 
+def test_recurrent_ppo_networks_read_the_window_and_the_shortcut():
+    torch.manual_seed(0)
+    hist = 6
+    td = TensorDict(
+        {
+            "observation": torch.randn(8, 1, OBS),
+            "history": torch.randn(8, 1, hist),
+            "is_init": torch.ones(8, 1, 1, dtype=torch.bool),
+            ("actor_rec", "h"): torch.zeros(8, 1, 1, 16),
+            ("actor_rec", "c"): torch.zeros(8, 1, 1, 16),
+            ("value_rec", "h"): torch.zeros(8, 1, 1, 16),
+            ("value_rec", "c"): torch.zeros(8, 1, 1, 16),
+        },
+        [8, 1],
+    )
+    keys = ["observation", "history"]
+    for shortcut in (False, True):
+        actor = lstm_gaussian_actor(OBS + hist, in_key=keys, hidden_size=16, head=(16,), shortcut=shortcut)
+        value = lstm_value(OBS + hist, in_key=keys, hidden_size=16, head=(16,), shortcut=shortcut)
+        with torch.no_grad(), set_recurrent_mode(True):  # the LSTMs read both entries
+            base = value(td.clone())["state_value"]
+            moved = value(td.clone().set("history", torch.randn(8, 1, hist)))["state_value"]
+        assert not torch.allclose(base, moved)
+        # LSTMs that write zeros whatever they read: only the shortcut can tell the inputs apart
+        for net in (actor, value):
+            for lstm in [m for m in net.modules() if isinstance(m, torch.nn.LSTM)]:
+                for p in lstm.parameters():
+                    torch.nn.init.zeros_(p)
+        with torch.no_grad(), set_recurrent_mode(True):
+            loc = actor(td.clone())["loc"]
+            v = value(td.clone())["state_value"]
+        assert [bool(x.std(0).max() > 1e-4) for x in (loc, v)] == [shortcut, shortcut]
+
+
 @pytest.mark.parametrize(("recurrent", "state"), [(False, True), (False, False), (True, True)])
 def test_the_selecting_lstm_gives_torchrls_lstm_module_numbers(recurrent, state):
     from torchrl.modules import LSTMModule

@@ -87,6 +87,14 @@ def test_lstm_ppo(train_ppo, tmp_path):
     _check_outputs(run_dir, summary)
 
 
+def test_lstm_ppo_with_the_window_and_the_shortcut(train_ppo, tmp_path):
+    extra = ["model.lstm_hidden=16", "model.hidden=[16]", "env.history=2", "model.shortcut=true"]
+    run_dir, summary = _run(train_ppo, tmp_path, "lstm_ppo", extra)
+    _check_outputs(run_dir, summary)  # the policy file rebuilds the actor with both
+    kwargs = torch.load(run_dir / "policy.pt", weights_only=False)["builder_kwargs"]
+    assert kwargs["in_key"] == ["observation", "history"] and kwargs["shortcut"] is True
+
+
 @pytest.mark.parametrize("recipe", ["ppo", "lstm_ppo"])
 def test_resume_continues_counters_and_logs(train_ppo, tmp_path, recipe):
     extra = ["env.history=0"] if recipe == "ppo" else ["model.lstm_hidden=16", "model.hidden=[16]"]

@@ -114,12 +114,12 @@ def test_recipe_paths_resolve_from_the_recipe_folder(tmp_path):
         ("lstm_ppo", "exploration.kind=gaussian", "exploration.kind"),
         ("ppo", "pretrain.critic_steps=5", "pretrain.critic_steps"),
         ("ddpg", "replay.slice_len=8", "replay.slice_len"),
-        ("lstm_ppo", "env.history=2", "env.history"),
+        ("lstm_ppo", "replay.slice_len=8", "replay.slice_len"),
         ("lstm_ddpg", "optim.ppo_epochs=2", "optim.ppo_epochs"),
         ("lstm_ddpg", "replay.n_steps=3", "replay.n_steps"),
         ("ppo", "model.privileged_critic=true", "model.privileged_critic"),
         ("ddpg", "model.shortcut=true", "model.shortcut"),
-        ("lstm_ppo", "model.shortcut=true", "model.shortcut"),
+        ("ppo", "model.shortcut=true", "model.shortcut"),
     ],
 )
 def test_a_key_the_algorithm_does_not_use_is_an_error(recipe, override, key):

@@ -198,38 +198,47 @@ def lstm_critic(
 def lstm_value(
     obs_dim: int,
     *,
-    in_key: NestedKey = "observation",
+    in_key: Keys = "observation",
     hidden_size: int = 64,
     num_layers: int = 1,
     head: Sequence[int] = (64,),
     activation: type[nn.Module] = nn.Tanh,
     rec_key: str = "value_rec",
+    shortcut: bool = False,
 ) -> TensorDictSequential:
     """A recurrent state-value function (recurrent PPO).
 
     Args:
-        obs_dim: Width of ``in_key``.
-        in_key: The observation entry.
+        obs_dim: Width of ``in_key`` (of its entries together).
+        in_key: The observation entry, or entries concatenated at every step (e.g. ``["observation", "history"]``).
         hidden_size: LSTM hidden size.
         num_layers: Stacked LSTM layers.
         head: Hidden widths of the MLP after the LSTM.
         activation: Activation of the head.
         rec_key: Where the recurrent state lives; must differ from the actor's.
+        shortcut: The head reads ``in_key`` beside the LSTM's output (as :func:`lstm_actor`'s).
 
     Returns:
         A module writing ``value_embed``, ``state_value`` ``(*B, 1)`` and ``("next", rec_key, "h" / "c")``.
     """
-    embed = f"{rec_key.removesuffix('_rec')}_embed"
+    prefix = rec_key.removesuffix("_rec")
+    embed = f"{prefix}_embed"
+    pre, lstm_in = _lstm_input(in_key, prefix)
+    if shortcut:
+        net, head_in = _CatThen(_mlp(hidden_size + obs_dim, 1, head, activation)), [embed, *_keys(in_key)]
+    else:
+        net, head_in = _mlp(hidden_size, 1, head, activation), [embed]
     return TensorDictSequential(
-        _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
-        TensorDictModule(_mlp(hidden_size, 1, head, activation), in_keys=[embed], out_keys=["state_value"]),
+        *pre,
+        _lstm(obs_dim, hidden_size, num_layers, lstm_in, embed, rec_key),
+        TensorDictModule(net, in_keys=head_in, out_keys=["state_value"]),
     )
 
 
 def lstm_gaussian_actor(
     obs_dim: int,
     *,
-    in_key: NestedKey = "observation",
+    in_key: Keys = "observation",
     hidden_size: int = 64,
     num_layers: int = 1,
     head: Sequence[int] = (64,),
@@ -239,12 +248,13 @@ def lstm_gaussian_actor(
     state_dependent_scale: bool = False,
     rec_key: str = "actor_rec",
     frame: str = "absolute",
+    shortcut: bool = False,
 ) -> ProbabilisticActor:
     """A stochastic recurrent actor (recurrent PPO).
 
     Args:
-        obs_dim: Width of ``in_key``.
-        in_key: The observation entry.
+        obs_dim: Width of ``in_key`` (of its entries together).
+        in_key: The observation entry, or entries concatenated at every step (e.g. ``["observation", "history"]``).
         hidden_size: LSTM hidden size.
         num_layers: Stacked LSTM layers.
         head: Hidden widths of the MLP after the LSTM.
@@ -255,17 +265,22 @@ def lstm_gaussian_actor(
         state_dependent_scale: Predict the scale from the LSTM output instead of learning one free parameter.
         rec_key: Where the recurrent state lives.
         frame: ``"absolute"`` or ``"upflow"`` (see :func:`~plume_rl.modules.mlp.mlp_gaussian_actor`).
+        shortcut: The head reads ``in_key`` beside the LSTM's output (as :func:`lstm_actor`'s).
 
     Returns:
         A ``ProbabilisticActor`` writing ``loc``, ``scale``, ``action``, ``action_log_prob`` and
         ``("next", rec_key, "h" / "c")``.
     """
-    embed = f"{rec_key.removesuffix('_rec')}_embed"
+    prefix = rec_key.removesuffix("_rec")
+    embed = f"{prefix}_embed"
+    pre, lstm_in = _lstm_input(in_key, prefix)
+    head_in, width = ([embed, *_keys(in_key)], hidden_size + obs_dim) if shortcut else ([embed], hidden_size)
     module = TensorDictSequential(
-        _lstm(obs_dim, hidden_size, num_layers, in_key, embed, rec_key),
+        *pre,
+        _lstm(obs_dim, hidden_size, num_layers, lstm_in, embed, rec_key),
         TensorDictModule(
-            _gaussian_head(hidden_size, head, activation, scale_init, state_dependent_scale),
-            in_keys=[embed],
+            _gaussian_head(width, head, activation, scale_init, state_dependent_scale),
+            in_keys=head_in,
             out_keys=["loc", "scale"],
         ),
     )

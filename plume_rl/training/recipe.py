@@ -131,7 +131,6 @@ _DDPG_ONLY = (
     "model.num_q",
     "model.layer_norm",
     "model.privileged_critic",
-    "model.shortcut",
     "pretrain.critic_steps",
     "pretrain.expert_frames",
     "pretrain.expert_floor",
@@ -147,8 +146,8 @@ _LSTM_ONLY = ("model.lstm_hidden", "model.actor_layers", "model.critic_layers")
 UNUSED_KEYS: dict[str, tuple[str, ...]] = {
     "ddpg": (*_PPO_ONLY, *_LSTM_ONLY, "replay.slice_len", "model.shortcut"),
     "lstm_ddpg": (*_PPO_ONLY, "replay.n_steps"),
-    "ppo": (*_DDPG_ONLY, *_LSTM_ONLY),
-    "lstm_ppo": (*_DDPG_ONLY, "env.history"),
+    "ppo": (*_DDPG_ONLY, *_LSTM_ONLY, "model.shortcut"),
+    "lstm_ppo": _DDPG_ONLY,
 }
 
 

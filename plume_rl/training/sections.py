@@ -137,8 +137,9 @@ class ModelConfig:
             (:class:`~plume_rl.transforms.SourceOffset`, ground truth of the training env): an asymmetric
             actor-critic. It is then an MLP (``hidden``, or ``critic_hidden``) for the LSTM actor too, since the
             offset makes the state nearly Markov. The actor, and so the policy file, reads the observation only.
-        shortcut: LSTM DDPG: the actor's head and the critic's Q heads read the current observation beside the
-            LSTM's output (Ni et al. 2022's recurrent TD3), not only what the recurrence carries.
+        shortcut: LSTM recipes: the actor's head and the critic's Q heads (recurrent PPO: the Gaussian and value
+            heads) read the current input beside the LSTM's output (Ni et al. 2022's recurrent TD3), not only what
+            the recurrence carries.
     """
 
     hidden: tuple[int, ...] = (256, 256)
