@@ -150,7 +150,7 @@ def test_ppo_starts_from_a_cloned_actor(train_ppo, tmp_path, recipe):
     extra = ["env.history=0"] if recipe == "ppo" else ["model.lstm_hidden=16", "model.hidden=[16]"]
     extra += ["pretrain.episodes=6", "pretrain.expert=surge-cast", "pretrain.bc_steps=150", "pretrain.num_envs=8"]
     extra += ["optim.actor_delay_frames=128", "eval.every_frames=128", "eval.interim_episodes=4", "eval.keep_best=true"]
-    extra += ["model.frame=upflow"]  # the BC block clones the upflow-frame Gaussian actor as well
+    extra += ["model.frame=upflow", "eval.finalists=1"]  # the BC block clones the upflow-frame Gaussian actor too
     run_dir, summary = _run(train_ppo, tmp_path, recipe, extra)
     _check_outputs(run_dir, summary)
     with (run_dir / "metrics.csv").open(newline="") as f:
