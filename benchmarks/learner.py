@@ -74,10 +74,7 @@ def _reference_learner(cfg, env) -> tuple[torch.nn.Module, callable]:
     critic = lstm_critic(obs_dim, hidden_size=m.lstm_hidden, num_layers=3, head=m.hidden, frame=m.frame)
 
     def with_critic_state(batch_flat):
-        td = batch_flat.copy()
-        for k in list(td.keys(True, True)):  # the reference critic keeps its state under critic_rec
-            if isinstance(k, tuple) and "critic_rec" in k:
-                td.del_(k)
+        td = batch_flat.copy()  # the reference critic's 3-layer state under critic_rec, replacing any stored one
         for k in (("critic_rec", "h"), ("critic_rec", "c"), ("next", "critic_rec", "h"), ("next", "critic_rec", "c")):
             td.set(k, torch.zeros(*td.batch_size, 3, m.lstm_hidden))
         return td
@@ -127,7 +124,7 @@ def _reference_loop(cfg, frames: int) -> float:
     )
     seq = cfg.replay.slice_len
     rb = make_replay_buffer(frames + 1, None, slice_len=seq, pad=True)
-    keys, ids = [*stored_keys(env, actor)], TrajectoryIds()
+    keys, ids = stored_keys(env, actor), TrajectoryIds()
     policy = TensorDictSequential(actor, explore)
     collector = Collector(env, policy, frames_per_batch=cfg.collector.frames_per_batch, total_frames=frames)
     t0, n = time.perf_counter(), 0

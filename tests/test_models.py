@@ -111,20 +111,16 @@ def test_primers_keys_and_specs():
         make_primers(lstm_actor(OBS), lstm_actor(OBS))
 
 
+def _first_steps(entries: dict, rec_keys: tuple[str, ...]) -> TensorDict:
+    """8 one-step sequences ``[8, 1]`` of ``entries``: first steps, zero one-layer states (16) under ``rec_keys``."""
+    states = {(k, x): torch.zeros(8, 1, 1, 16) for k in rec_keys for x in ("h", "c")}
+    return TensorDict({**entries, "is_init": torch.ones(8, 1, 1, dtype=torch.bool), **states}, [8, 1])
+
+
 def test_shortcut_heads_read_the_current_observation_beside_the_lstm():
     torch.manual_seed(0)
-    td = TensorDict(
-        {
-            "observation": torch.randn(8, 1, OBS),
-            "action": torch.rand(8, 1, 1) * 2 - 1,
-            "is_init": torch.ones(8, 1, 1, dtype=torch.bool),
-            ("actor_rec", "h"): torch.zeros(8, 1, 1, 16),
-            ("actor_rec", "c"): torch.zeros(8, 1, 1, 16),
-            ("critic_rec", "h"): torch.zeros(8, 1, 1, 16),
-            ("critic_rec", "c"): torch.zeros(8, 1, 1, 16),
-        },
-        [8, 1],
-    )
+    entries = {"observation": torch.randn(8, 1, OBS), "action": torch.rand(8, 1, 1) * 2 - 1}
+    td = _first_steps(entries, ("actor_rec", "critic_rec"))
     for shortcut in (False, True):
         actor = lstm_actor(OBS, hidden_size=16, num_layers=1, head=(16,), shortcut=shortcut)
         critic = q_critic(OBS, recurrent=True, hidden_size=16, head=(16,), num_q=1, shortcut=shortcut)
@@ -147,18 +143,8 @@ def test_shortcut_heads_read_the_current_observation_beside_the_lstm():
 def test_recurrent_ppo_networks_read_the_window_and_the_shortcut():
     torch.manual_seed(0)
     hist = 6
-    td = TensorDict(
-        {
-            "observation": torch.randn(8, 1, OBS),
-            "history": torch.randn(8, 1, hist),
-            "is_init": torch.ones(8, 1, 1, dtype=torch.bool),
-            ("actor_rec", "h"): torch.zeros(8, 1, 1, 16),
-            ("actor_rec", "c"): torch.zeros(8, 1, 1, 16),
-            ("value_rec", "h"): torch.zeros(8, 1, 1, 16),
-            ("value_rec", "c"): torch.zeros(8, 1, 1, 16),
-        },
-        [8, 1],
-    )
+    entries = {"observation": torch.randn(8, 1, OBS), "history": torch.randn(8, 1, hist)}
+    td = _first_steps(entries, ("actor_rec", "value_rec"))
     keys = ["observation", "history"]
     for shortcut in (False, True):
         actor = lstm_gaussian_actor(OBS + hist, in_key=keys, hidden_size=16, head=(16,), shortcut=shortcut)

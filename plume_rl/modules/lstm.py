@@ -102,6 +102,13 @@ def _lstm_input(in_key: Keys, prefix: str) -> tuple[list[TensorDictModule], Nest
     return [TensorDictModule(_Cat(), in_keys=keys, out_keys=[f"{prefix}_input"])], f"{prefix}_input"
 
 
+def _head_input(embed: NestedKey, in_key: Keys, hidden_size: int, obs_dim: int, shortcut: bool) -> tuple[list, int]:
+    """The entries a head after an LSTM reads and their width: the LSTM's output, with ``shortcut`` also ``in_key``."""
+    if shortcut:
+        return [embed, *_keys(in_key)], hidden_size + obs_dim
+    return [embed], hidden_size
+
+
 def lstm_actor(
     obs_dim: int,
     *,
@@ -137,14 +144,12 @@ def lstm_actor(
     prefix = rec_key.removesuffix("_rec")
     embed = f"{prefix}_embed"
     pre, lstm_in = _lstm_input(in_key, prefix)
-    if shortcut:
-        net, head_in = _CatThen(_mlp(hidden_size + obs_dim, 1, head, activation)), [embed, *_keys(in_key)]
-    else:  # the paper's (and earlier policy files') layout
-        net, head_in = _mlp(hidden_size, 1, head, activation), [embed]
+    head_in, width = _head_input(embed, in_key, hidden_size, obs_dim, shortcut)
+    net = _mlp(width, 1, head, activation)  # without the shortcut: the paper's (and earlier policy files') layout
     return TensorDictSequential(
         *pre,
         _lstm(obs_dim, hidden_size, num_layers, lstm_in, embed, rec_key),
-        TensorDictModule(net, in_keys=head_in, out_keys=["action_param"]),
+        TensorDictModule(_CatThen(net) if shortcut else net, in_keys=head_in, out_keys=["action_param"]),
         *_heading_output(frame),
     )
 
@@ -224,14 +229,12 @@ def lstm_value(
     prefix = rec_key.removesuffix("_rec")
     embed = f"{prefix}_embed"
     pre, lstm_in = _lstm_input(in_key, prefix)
-    if shortcut:
-        net, head_in = _CatThen(_mlp(hidden_size + obs_dim, 1, head, activation)), [embed, *_keys(in_key)]
-    else:
-        net, head_in = _mlp(hidden_size, 1, head, activation), [embed]
+    head_in, width = _head_input(embed, in_key, hidden_size, obs_dim, shortcut)
+    net = _mlp(width, 1, head, activation)
     return TensorDictSequential(
         *pre,
         _lstm(obs_dim, hidden_size, num_layers, lstm_in, embed, rec_key),
-        TensorDictModule(net, in_keys=head_in, out_keys=["state_value"]),
+        TensorDictModule(_CatThen(net) if shortcut else net, in_keys=head_in, out_keys=["state_value"]),
     )
 
 
@@ -274,7 +277,7 @@ def lstm_gaussian_actor(
     prefix = rec_key.removesuffix("_rec")
     embed = f"{prefix}_embed"
     pre, lstm_in = _lstm_input(in_key, prefix)
-    head_in, width = ([embed, *_keys(in_key)], hidden_size + obs_dim) if shortcut else ([embed], hidden_size)
+    head_in, width = _head_input(embed, in_key, hidden_size, obs_dim, shortcut)
     module = TensorDictSequential(
         *pre,
         _lstm(obs_dim, hidden_size, num_layers, lstm_in, embed, rec_key),
