@@ -30,7 +30,7 @@ from torchrl.modules import set_recurrent_mode
 
 from plume_rl.modules import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes
-from plume_rl.training.blocks import expert_data, seed_everything, stored_keys
+from plume_rl.training.blocks import anneal_learning_rates, expert_data, seed_everything, stored_keys
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.finals import BestByValidation, final_actors, save_and_evaluate, set_aside_finals
@@ -136,6 +136,8 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         ]
     )
     params = [p for group in optim.param_groups for p in group["params"]]
+    base_lrs = [cfg.optim.lr_actor, cfg.optim.lr_critic]  # the groups' rates at frame 0 (optim.anneal_lr)
+    lr_frac = 1.0
 
     # ---- checkpoint restore ----------------------------------------------------------------------------------
     checkpointer = Checkpointer(run_dir)
@@ -224,6 +226,10 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         episodes += len(records)
         logger.log_episodes(records)
 
+        # learning rates for this batch: decaying linearly to 0 over the budget (optim.anneal_lr), else constant
+        if cfg.optim.anneal_lr:
+            lr_frac = anneal_learning_rates(optim, base_lrs, frames - n, cfg.collector.total_frames)
+
         # GAE over the whole [B, T] batch
         with torch.no_grad(), set_recurrent_mode(cfg.recurrent):
             gae(data)
@@ -262,6 +268,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         metrics["train/episodes"] = episodes
         metrics["train/updates"] = updates
         metrics["train/actor_learns"] = float(not value_only)
+        metrics["train/lr_actor"] = cfg.optim.lr_actor * lr_frac
         if records:
             metrics["train/success_rate"] = success
             metrics["train/episode_reward"] = sum(r["reward"] for r in records) / len(records)

@@ -164,3 +164,25 @@ def test_ppo_starts_from_a_cloned_actor(train_ppo, tmp_path, recipe):
     meta = torch.load(run_dir / "policy.pt", weights_only=False)["metadata"]
     assert meta["selected"] == "best validation" and (run_dir / "policy-last.pt").is_file()
     assert torch.load(run_dir / "policy.pt", weights_only=False)["builder_kwargs"]["frame"] == "upflow"
+
+
+@pytest.mark.parametrize("recipe", ["ppo", "lstm_ppo"])
+def test_anneal_lr_decays_both_learning_rates_linearly_over_the_budget(train_ppo, tmp_path, recipe):
+    extra = ["env.history=0"] if recipe == "ppo" else ["model.lstm_hidden=16", "model.hidden=[16]"]
+    extra += ["collector.total_frames=384", "optim.lr_actor=3e-4", "optim.lr_critic=1e-3"]
+    run_dir, _ = _run(train_ppo, tmp_path, recipe, [*extra, "optim.anneal_lr=true"])
+    with (run_dir / "metrics.csv").open(newline="") as f:
+        lrs = [float(r["value"]) for r in csv.DictReader(f) if r["key"] == "train/lr_actor"]
+    assert lrs == pytest.approx([3e-4, 2e-4, 1e-4])  # set before each batch of 128 from the frames before it
+    groups = torch.load(Checkpointer(run_dir).path(384), weights_only=True)["modules"]["optim"]["param_groups"]
+    assert [g["lr"] for g in groups] == pytest.approx([1e-4, 1e-3 / 3])  # what the last batch's steps used
+    constant, _ = _run(train_ppo, tmp_path, recipe, extra)  # off: the rates stay the recipe's
+    groups = torch.load(Checkpointer(constant).path(384), weights_only=True)["modules"]["optim"]["param_groups"]
+    assert [g["lr"] for g in groups] == pytest.approx([3e-4, 1e-3])
+
+
+def test_anneal_lr_is_an_error_in_the_ddpg_recipes():
+    from plume_rl.config import ConfigError
+
+    with pytest.raises(ConfigError, match=r"'optim.anneal_lr'.*not used by algorithm 'lstm_ddpg'"):
+        load_recipe("lstm_ddpg", ["optim.anneal_lr=true"])

@@ -38,6 +38,7 @@ from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.transforms import SOURCE_OFFSET_KEY, SourceOffset, stack_kwargs, standard_transforms
 
 __all__ = [
+    "anneal_learning_rates",
     "ddpg_networks",
     "exploration_module",
     "expert_data",
@@ -54,6 +55,34 @@ def seed_everything(seed: int) -> int:
     np.random.seed(seed % 2**32)
     torch.manual_seed(seed)
     return seed
+
+
+def anneal_learning_rates(
+    optimizer: torch.optim.Optimizer, base_lrs: list[float], frames_done: int, total_frames: int
+) -> float:
+    """Sets each parameter group's learning rate to ``base · (1 − frames_done / total_frames)`` (floored at 0).
+
+    The linear decay to 0 over the frame budget of PPO's Atari settings (Schulman et al. 2017) and CleanRL's
+    ``anneal_lr``. It reads only the frame counter, so a resumed run (whose optimiser state holds the rate of its
+    last batch) continues the same schedule.
+
+    Args:
+        optimizer: The optimiser; one base rate per parameter group, in order.
+        base_lrs: The groups' rates at frame 0.
+        frames_done: Frames collected before the batch about to be learnt from.
+        total_frames: The frame budget.
+
+    Returns:
+        The factor applied, in ``[0, 1]``.
+    """
+    if len(base_lrs) != len(optimizer.param_groups):
+        raise ValueError(f"{len(base_lrs)} base learning rates for {len(optimizer.param_groups)} parameter groups")
+    if total_frames <= 0:
+        raise ValueError(f"total_frames must be > 0, got {total_frames}")
+    frac = min(1.0, max(0.0, 1.0 - frames_done / total_frames))
+    for group, lr in zip(optimizer.param_groups, base_lrs, strict=True):
+        group["lr"] = lr * frac
+    return frac
 
 
 def training_env(

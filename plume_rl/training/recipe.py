@@ -118,7 +118,13 @@ class RecipeConfig:
 
 
 #: Keys (dotted; a section name covers its keys) each algorithm has no use for: setting one is an error at load.
-_PPO_ONLY = ("optim.clip_epsilon", "optim.gae_lambda", "optim.entropy_coef", "optim.ppo_epochs")
+_PPO_ONLY = (
+    "optim.clip_epsilon",
+    "optim.gae_lambda",
+    "optim.entropy_coef",
+    "optim.ppo_epochs",
+    "optim.anneal_lr",
+)
 _DDPG_ONLY = (
     "optim.tau",
     "optim.actor_every",

@@ -185,6 +185,9 @@ class OptimConfig:
         gae_lambda: PPO GAE ``λ``.
         entropy_coef: PPO entropy bonus.
         ppo_epochs: PPO epochs over each batch.
+        anneal_lr: PPO: both learning rates decay linearly to 0 over ``collector.total_frames`` (set before each
+            batch from the frames collected so far; PPO's Atari settings, CleanRL's default), so that the policy
+            settles by the end of the budget. The budget then enters training: a longer run is another run.
     """
 
     lr_actor: float = 1e-5
@@ -202,6 +205,7 @@ class OptimConfig:
     gae_lambda: float = 0.95
     entropy_coef: float = 1e-3
     ppo_epochs: int = 4
+    anneal_lr: bool = False
 
     def __post_init__(self) -> None:
         for name in ("lr_actor", "lr_critic", "batch_size", "updates_per_batch", "max_grad_norm", "ppo_epochs"):
