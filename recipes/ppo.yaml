@@ -22,9 +22,10 @@ optim:
   ppo_epochs: 4
 collector:
   frames_per_batch: 8192
-  total_frames: 2000000      # ~10 minutes on the 2-core machine
+  total_frames: 3000000      # 13.7 minutes alone on the 2-core machine (2M, no finalists: 96.7 / 94.9 / 99.2 %; 3M: 96.9 / 96.4 / 99.2 %)
 eval:
   episodes: 1000
   every_frames: 100000
   interim_episodes: 200
   keep_best: true
+  finalists: 4               # of the 4 best by validation, the one that scores best again on 1,000 episodes of seed 2

@@ -217,6 +217,11 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     frames_at_start = frames
     t_batch = start
     next_eval = cfg.eval.every_frames * (frames // cfg.eval.every_frames + 1) if cfg.eval.every_frames else 0
+    batches = 0  # collected by this process (the checkpoint cadence)
+
+    def save_checkpoint() -> None:
+        checkpointer.save(Checkpointer.capture(modules, counters, generators), step=frames)
+
     for data in merged_batches(collector) if frames < cfg.collector.total_frames else ():
         n = data.numel()
         frames += n
@@ -282,9 +287,12 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             logger.log({"eval/validation_success_rate": keeper(actor)}, step=frames)
             next_eval += cfg.eval.every_frames
 
-        # checkpoint (atomic; 'last' points at it only once complete)
+        # checkpoint every collector.checkpoint_every batches, and after the last (atomic; 'last' points at it only
+        # once complete)
         counters.update(frames=frames, episodes=episodes, updates=updates, elapsed_s=elapsed + now - start)
-        checkpointer.save(Checkpointer.capture(modules, counters, generators), step=frames)
+        batches += 1
+        if batches % cfg.collector.checkpoint_every == 0:
+            save_checkpoint()
 
         # stop on the frame budget, or on the safety cap
         if frames >= cfg.collector.total_frames:
@@ -293,6 +301,8 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
             stopped_by = "time cap"
             break
     loop_s = time.perf_counter() - start
+    if batches and checkpointer.last_step() != frames:
+        save_checkpoint()
     collector.shutdown()
     pbar.close()
 

@@ -186,3 +186,11 @@ def test_anneal_lr_is_an_error_in_the_ddpg_recipes():
 
     with pytest.raises(ConfigError, match=r"'optim.anneal_lr'.*not used by algorithm 'lstm_ddpg'"):
         load_recipe("lstm_ddpg", ["optim.anneal_lr=true"])
+
+
+def test_checkpoint_every_sets_the_checkpoint_cadence_and_the_last_batch_is_kept(train_ppo, tmp_path):
+    extra = ["env.history=0", "collector.total_frames=384", "collector.checkpoint_every=2"]
+    run_dir, _ = _run(train_ppo, tmp_path, "ppo", extra)
+    saved = sorted(p.name for p in (run_dir / "checkpoints").glob("step-*.pt"))
+    assert saved == ["step-256.pt", "step-384.pt"]  # after batch 2, and after the last (batch 3)
+    assert Checkpointer(run_dir).last_step() == 384
