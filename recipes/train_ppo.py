@@ -137,7 +137,6 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     )
     params = [p for group in optim.param_groups for p in group["params"]]
     base_lrs = [cfg.optim.lr_actor, cfg.optim.lr_critic]  # the groups' rates at frame 0 (optim.anneal_lr)
-    lr_frac = 1.0
 
     # ---- checkpoint restore ----------------------------------------------------------------------------------
     checkpointer = Checkpointer(run_dir)
@@ -233,7 +232,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
 
         # learning rates for this batch: decaying linearly to 0 over the budget (optim.anneal_lr), else constant
         if cfg.optim.anneal_lr:
-            lr_frac = anneal_learning_rates(optim, base_lrs, frames - n, cfg.collector.total_frames)
+            anneal_learning_rates(optim, base_lrs, frames - n, cfg.collector.total_frames)
 
         # GAE over the whole [B, T] batch
         with torch.no_grad(), set_recurrent_mode(cfg.recurrent):
@@ -273,7 +272,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         metrics["train/episodes"] = episodes
         metrics["train/updates"] = updates
         metrics["train/actor_learns"] = float(not value_only)
-        metrics["train/lr_actor"] = cfg.optim.lr_actor * lr_frac
+        metrics["train/lr_actor"] = optim.param_groups[0]["lr"]  # the rate this batch's steps used
         if records:
             metrics["train/success_rate"] = success
             metrics["train/episode_reward"] = sum(r["reward"] for r in records) / len(records)
