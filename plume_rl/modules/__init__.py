@@ -10,6 +10,7 @@ a ``TanhNormal`` scaled to ``[-π, π]``); critics write ``state_action_value`` 
 * :mod:`plume_rl.modules.lstm`: the paper's LSTM actor and critic, recurrent PPO networks, :func:`make_primers`.
 * :mod:`plume_rl.modules.critics`: :class:`QCritic` and :func:`q_critic`, the critic of the TD3 learner.
 * :mod:`plume_rl.modules.exploration`: exploration modules for the deterministic actors.
+* :mod:`plume_rl.modules.on_tensors`: any of these networks' forward on a dict of tensors (a learner's fast path).
 
 Typical use::
 

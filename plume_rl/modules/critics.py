@@ -17,6 +17,7 @@ from torch import nn
 from plume_rl.modules.frames import ACTION_KEY, Keys, _action_input, _keys
 from plume_rl.modules.lstm import _lstm, _lstm_input
 from plume_rl.modules.mlp import _CatThen, _mlp
+from plume_rl.modules.on_tensors import Entries, forward_entries
 
 __all__ = ["QCritic", "q_critic"]
 
@@ -52,6 +53,14 @@ class QCritic(nn.Module):
     def q(self, tensordict: TensorDictBase) -> list[torch.Tensor]:
         """Every head's Q ``(*B, 1)`` at the ``action`` in ``tensordict`` (the embedding must be there already)."""
         return [head(tensordict).get(("q", str(j))) for j, head in enumerate(self.heads)]
+
+    def embed_entries(self, entries: Entries, batch_size: Sequence[int], *, recurrent: bool = False) -> Entries:
+        """:meth:`embed` on a dict of tensors (:func:`~plume_rl.modules.on_tensors.forward_entries`), in place."""
+        return entries if self.trunk is None else forward_entries(self.trunk, entries, batch_size, recurrent=recurrent)
+
+    def q_entries(self, entries: Entries, batch_size: Sequence[int]) -> list[torch.Tensor]:
+        """:meth:`q` on a dict of tensors (:func:`~plume_rl.modules.on_tensors.forward_entries`)."""
+        return [forward_entries(head, entries, batch_size)[("q", str(j))] for j, head in enumerate(self.heads)]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Embedding, then every head; writes ``state_action_value`` (the first head's Q) too."""

@@ -48,7 +48,8 @@ class _SelectedLSTM(LSTMModule):
     back), and a collector's tensordict holds every entry of the env and the policy. One step (outside recurrent
     mode) is computed here on the tensors themselves, as ``LSTMModule`` computes it: the state zeroed where
     ``is_init``, one ``nn.LSTM`` step, the next state written under ``next``. Sequences (recurrent mode) go to
-    ``LSTMModule`` on a tensordict of the four entries it reads.
+    ``LSTMModule`` on a tensordict of the four entries it reads. :meth:`step` and :meth:`unroll` are the same
+    computations on tensors (:mod:`plume_rl.modules.on_tensors` runs a learner's networks with them).
     """
 
     @dispatch
@@ -60,24 +61,62 @@ class _SelectedLSTM(LSTMModule):
         return tensordict.update(out.select(*self.out_keys))
 
     def _one_step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        (x_key, h_key, c_key, init_key), (y_key, h_next, c_next) = self.in_keys, self.out_keys
-        x = tensordict.get(x_key)
+        (x_key, h_key, c_key, init_key), out_keys = self.in_keys, self.out_keys
+        x, h, c = tensordict.get(x_key), tensordict.get(h_key, None), tensordict.get(c_key, None)
+        init = None if h is None or c is None else tensordict.get(init_key)
+        for key, value in zip(out_keys, self.step(x, h, c, init), strict=True):
+            tensordict.set(key, value)
+        return tensordict
+
+    def step(
+        self, x: torch.Tensor, h: torch.Tensor | None, c: torch.Tensor | None, is_init: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step on tensors, as ``LSTMModule`` takes it outside recurrent mode.
+
+        Args:
+            x: Inputs ``(*B, in)``.
+            h: States ``(*B, layers, hidden)`` (``None``: zeros).
+            c: As ``h``.
+            is_init: ``(*B, 1)``: where set, the state is zeroed first (a new episode); unused without a state.
+
+        Returns:
+            The output ``(*B, hidden)`` and the next ``h`` and ``c``.
+        """
         batch, layers, width = x.shape[:-1], self.lstm.num_layers, self.lstm.hidden_size
         n = batch.numel()
-        h, c = tensordict.get(h_key, None), tensordict.get(c_key, None)
         if h is None or c is None:
             h = c = x.new_zeros(n, layers, width)
         else:  # a new episode starts from zeros
-            fresh = tensordict.get(init_key).reshape(n, 1, 1)
+            fresh = is_init.reshape(n, 1, 1)
             h = torch.where(fresh, torch.zeros((), dtype=h.dtype), h.reshape(n, layers, width))
             c = torch.where(fresh, torch.zeros((), dtype=c.dtype), c.reshape(n, layers, width))
         y, (h, c) = self.lstm(
             x.reshape(n, 1, x.shape[-1]), (h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous())
         )
-        tensordict.set(y_key, y.reshape(*batch, width))
-        tensordict.set(h_next, h.transpose(0, 1).reshape(*batch, layers, width))
-        tensordict.set(c_next, c.transpose(0, 1).reshape(*batch, layers, width))
-        return tensordict
+        return (
+            y.reshape(*batch, width),
+            h.transpose(0, 1).reshape(*batch, layers, width),
+            c.transpose(0, 1).reshape(*batch, layers, width),
+        )
+
+    def unroll(self, x: torch.Tensor, h: torch.Tensor | None, c: torch.Tensor | None) -> torch.Tensor:
+        """Sequences on tensors, as ``LSTMModule`` in recurrent mode unrolls one without a reset after ``t = 0``.
+
+        Args:
+            x: Inputs ``(B, T, in)``.
+            h: Stored states ``(B, T, layers, hidden)``; each sequence starts from its ``t = 0`` state, not zeroed
+                (``None``: zeros).
+            c: As ``h``.
+
+        Returns:
+            The outputs ``(B, T, hidden)``.
+        """
+        if h is None or c is None:
+            shape = (self.lstm.num_layers, x.shape[0], self.lstm.hidden_size)
+            h = c = x.new_zeros(shape)
+        else:
+            h, c = h[:, 0].transpose(0, 1).contiguous(), c[:, 0].transpose(0, 1).contiguous()
+        return self.lstm(x, (h, c))[0]
 
 
 def _lstm(
