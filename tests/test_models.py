@@ -164,8 +164,14 @@ def test_recurrent_ppo_networks_read_the_window_and_the_shortcut():
         assert [bool(x.std(0).max() > 1e-4) for x in (loc, v)] == [shortcut, shortcut]
 
 
-@pytest.mark.parametrize(("recurrent", "state"), [(False, True), (False, False), (True, True)])
-def test_the_selecting_lstm_gives_torchrls_lstm_module_numbers(recurrent, state):
+@pytest.mark.parametrize(
+    ("recurrent", "state", "resets"),
+    [(False, True, True), (False, False, True), (True, True, False), (True, True, True)],
+)
+def test_the_selecting_lstm_gives_torchrls_lstm_module_numbers(recurrent, state, resets):
+    """One step: every entry to the bit. Sequences: the output to the bit without resets after ``t = 0``, to float
+    rounding with them (the pieces are padded and unrolled together, where ``LSTMModule`` packs them), in values and
+    gradients; the next states, ``LSTMModule``'s placeholders, are not written."""
     from torchrl.modules import LSTMModule
 
     from plume_rl.modules.lstm import _lstm
@@ -176,9 +182,12 @@ def test_the_selecting_lstm_gives_torchrls_lstm_module_numbers(recurrent, state)
     ref.load_state_dict(lean.state_dict())
     batch = (3, 6) if recurrent else (3,)
     is_init = torch.rand(*batch, 1) < 0.3
+    if recurrent:
+        is_init[:, 1:] &= resets
+        assert bool(is_init[:, 1:].any()) == resets
     td = TensorDict(
         {
-            "x": torch.randn(*batch, 5),
+            "x": torch.randn(*batch, 5, requires_grad=True),
             "is_init": is_init,
             "rec": {"h": torch.randn(*batch, 2, 8), "c": torch.randn(*batch, 2, 8)},
             "other": torch.arange(math.prod(batch)).reshape(batch),  # an entry neither reads
@@ -189,10 +198,23 @@ def test_the_selecting_lstm_gives_torchrls_lstm_module_numbers(recurrent, state)
     if not state:  # a first step: no state yet
         del td["rec"]
     with set_recurrent_mode(recurrent):
-        a, b = lean(td.clone()), ref(td.clone())
-    assert set(a.keys(True, True)) == set(b.keys(True, True))
-    for key in b.keys(True, True):
-        assert torch.equal(a[key], b[key]), key
+        a, b = lean(td.copy()), ref(td.copy())
+    if not recurrent:
+        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        for key in b.keys(True, True):
+            assert torch.equal(a[key], b[key]), key
+        return
+    assert set(a.keys(True, True)) == set(td.keys(True, True)) | {"y"}
+    grads = [
+        torch.autograd.grad(out["y"].square().sum(), [td["x"], *net.parameters()]) for out, net in ((a, lean), (b, ref))
+    ]
+    if resets:
+        torch.testing.assert_close(a["y"], b["y"], rtol=0, atol=1e-6)
+        for ga, gb in zip(*grads, strict=True):
+            torch.testing.assert_close(ga, gb, rtol=0, atol=1e-5)
+    else:
+        assert torch.equal(a["y"], b["y"])
+        assert all(torch.equal(ga, gb) for ga, gb in zip(*grads, strict=True))
 
 
 def test_lstm_actor_resets_at_is_init_and_matches_recurrent_mode():

@@ -42,23 +42,41 @@ __all__ = ["lstm_actor", "lstm_critic", "lstm_gaussian_actor", "lstm_value", "ma
 
 
 class _SelectedLSTM(LSTMModule):
-    """An ``LSTMModule`` that touches only the entries it reads and writes: the same numbers, less bookkeeping.
+    """An ``LSTMModule`` that touches only the entries it reads and writes, and unrolls sequences without packing.
 
     ``LSTMModule.forward`` reshapes the whole tensordict it is given (to ``[B, 1]`` at every collection step, and
     back), and a collector's tensordict holds every entry of the env and the policy. One step (outside recurrent
     mode) is computed here on the tensors themselves, as ``LSTMModule`` computes it: the state zeroed where
-    ``is_init``, one ``nn.LSTM`` step, the next state written under ``next``. Sequences (recurrent mode) go to
-    ``LSTMModule`` on a tensordict of the four entries it reads. :meth:`step` and :meth:`unroll` are the same
-    computations on tensors (:mod:`plume_rl.modules.on_tensors` runs a learner's networks with them).
+    ``is_init``, one ``nn.LSTM`` step, the next state written under ``next``.
+
+    Sequences (recurrent mode) are unrolled as ``LSTMModule`` unrolls them, each piece between resets from the state
+    stored at its first step (:meth:`unroll`). Where a sequence restarts after ``t = 0`` (PPO's rollouts),
+    ``LSTMModule`` packs the pieces (``pack_padded_sequence``), which on the CPU runs a per-step kernel 3-5x slower
+    than the fused one on a padded batch (issue 10: ``[16, 64]`` pieces, one 64-wide layer, forward and backward 29.8
+    against 7.5 ms); here the pieces are padded and unrolled together, and each step's output read back from its
+    piece: the same outputs, to float rounding (the kernels sum in another order). In recurrent mode only the output
+    is written: ``LSTMModule``'s next states there are placeholders (zeros but at each piece's end), and the data's
+    own stored next states are left as they are. :meth:`step` and :meth:`unroll` work on tensors
+    (:mod:`plume_rl.modules.on_tensors` runs a learner's networks with them).
     """
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if not self.recurrent_mode:
             return self._one_step(tensordict)
-        sub = tensordict.select(*self.in_keys, strict=False)
-        out = super().forward(sub)
-        return tensordict.update(out.select(*self.out_keys))
+        (x_key, h_key, c_key, init_key), y_key = self.in_keys, self.out_keys[0]
+        x = tensordict.get(x_key)
+        if x.ndim < 2:
+            raise ValueError(f"recurrent mode needs [..., T] sequences, got {x_key!r} of shape {tuple(x.shape)}")
+        h, c = tensordict.get(h_key, None), tensordict.get(c_key, None)
+        lead, steps = x.shape[:-2], x.shape[-2]
+
+        def rows(t: torch.Tensor | None, trailing: int) -> torch.Tensor | None:
+            return None if t is None else t.reshape(-1, steps, *t.shape[t.ndim - trailing :])
+
+        y = self.unroll(rows(x, 1), rows(h, 2), rows(c, 2), rows(tensordict.get(init_key), 1))
+        tensordict.set(y_key, y.reshape(*lead, steps, y.shape[-1]))
+        return tensordict
 
     def _one_step(self, tensordict: TensorDictBase) -> TensorDictBase:
         (x_key, h_key, c_key, init_key), out_keys = self.in_keys, self.out_keys
@@ -99,24 +117,53 @@ class _SelectedLSTM(LSTMModule):
             c.transpose(0, 1).reshape(*batch, layers, width),
         )
 
-    def unroll(self, x: torch.Tensor, h: torch.Tensor | None, c: torch.Tensor | None) -> torch.Tensor:
-        """Sequences on tensors, as ``LSTMModule`` in recurrent mode unrolls one without a reset after ``t = 0``.
+    def unroll(
+        self,
+        x: torch.Tensor,
+        h: torch.Tensor | None,
+        c: torch.Tensor | None,
+        is_init: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Sequences on tensors, as ``LSTMModule`` in recurrent mode unrolls them.
 
         Args:
             x: Inputs ``(B, T, in)``.
-            h: Stored states ``(B, T, layers, hidden)``; each sequence starts from its ``t = 0`` state, not zeroed
-                (``None``: zeros).
+            h: Stored states ``(B, T, layers, hidden)``; each piece starts from the state stored at its first step,
+                not zeroed (``None``: zeros).
             c: As ``h``.
+            is_init: ``(B, T, 1)``; a set entry after ``t = 0`` starts a new piece there (``None``: no resets).
 
         Returns:
             The outputs ``(B, T, hidden)``.
         """
+        if is_init is not None and bool(is_init[:, 1:].any()):
+            return self._unroll_pieces(x, h, c, is_init)
         if h is None or c is None:
             shape = (self.lstm.num_layers, x.shape[0], self.lstm.hidden_size)
             h = c = x.new_zeros(shape)
         else:
             h, c = h[:, 0].transpose(0, 1).contiguous(), c[:, 0].transpose(0, 1).contiguous()
         return self.lstm(x, (h, c))[0]
+
+    def _unroll_pieces(
+        self, x: torch.Tensor, h: torch.Tensor | None, c: torch.Tensor | None, is_init: torch.Tensor
+    ) -> torch.Tensor:
+        """:meth:`unroll` with resets inside: the pieces between them padded into one batch and unrolled together."""
+        batch, steps = x.shape[:2]
+        starts = is_init.reshape(batch, steps).clone()
+        starts[:, 0] = True  # every row starts a piece
+        starts = starts.reshape(-1)
+        piece = starts.cumsum(0) - 1  # the piece of every step, in row-major order
+        first = starts.nonzero().squeeze(-1)  # the flat index of every piece's first step
+        pos = torch.arange(batch * steps, device=x.device) - first[piece]
+        flat = x.reshape(batch * steps, x.shape[-1])
+        padded = flat.new_zeros(first.numel(), int(pos.max()) + 1, flat.shape[-1]).index_put((piece, pos), flat)
+        if h is None or c is None:
+            h0 = c0 = x.new_zeros(self.lstm.num_layers, first.numel(), self.lstm.hidden_size)
+        else:
+            h0, c0 = (s.reshape(batch * steps, *s.shape[2:])[first].transpose(0, 1).contiguous() for s in (h, c))
+        y = self.lstm(padded, (h0, c0))[0]
+        return y[piece, pos].reshape(batch, steps, y.shape[-1])
 
 
 def _lstm(

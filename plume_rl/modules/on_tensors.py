@@ -10,10 +10,9 @@ are those of the tensordict forward (tested to the bit in ``tests/test_on_tensor
 * a ``TensorDictSequential`` (the exact class) runs its modules in order;
 * a ``TensorDictModule`` (the exact class) calls its ``nn.Module`` on its ``in_keys`` and writes its ``out_keys``;
 * the LSTMs of :mod:`plume_rl.modules.lstm` take one step (zeroing the state where ``is_init``) or, with
-  ``recurrent``, unroll ``[B, T]`` sequences from the state stored at ``t = 0``, as ``LSTMModule`` in recurrent mode
-  does. They write their output only: the next states a sequence would also give are not needed by a loss;
-* anything else, and an LSTM's sequences with a reset after ``t = 0`` (split at the reset by ``LSTMModule``), runs
-  its own tensordict forward on a tensordict of the entries it reads.
+  ``recurrent``, unroll ``[B, T]`` sequences piece by piece between resets, each from the state stored at its first
+  step, as their tensordict forward does; on sequences they write their output only, as there;
+* anything else runs its own tensordict forward on a tensordict of the entries it reads.
 """
 
 from __future__ import annotations
@@ -62,7 +61,7 @@ def forward_entries(
         if len(outs) != len(module.out_keys):
             raise ValueError(f"{module} returned {len(outs)} outputs for the out_keys {module.out_keys}")
         entries.update(zip(module.out_keys, outs, strict=True))
-    elif isinstance(module, _SelectedLSTM) and not (recurrent and _resets_inside(entries, module)):
+    elif isinstance(module, _SelectedLSTM):
         _lstm_entries(module, entries, recurrent)
     else:
         present = [k for k in module.in_keys if k in entries]
@@ -73,15 +72,10 @@ def forward_entries(
     return entries
 
 
-def _resets_inside(entries: Entries, lstm: _SelectedLSTM) -> bool:
-    """Whether a sequence restarts after its first step (``LSTMModule`` then splits it: left to it)."""
-    return bool(entries[lstm.in_keys[3]][:, 1:].any())
-
-
 def _lstm_entries(lstm: _SelectedLSTM, entries: Entries, recurrent: bool) -> None:
     (x_key, h_key, c_key, init_key), y_key = lstm.in_keys, lstm.out_keys[0]
     x, h, c = entries[x_key], entries.get(h_key), entries.get(c_key)
     if recurrent:
-        entries[y_key] = lstm.unroll(x, h, c)
+        entries[y_key] = lstm.unroll(x, h, c, entries[init_key])
     else:
         entries[y_key], entries[lstm.out_keys[1]], entries[lstm.out_keys[2]] = lstm.step(x, h, c, entries.get(init_key))
