@@ -28,8 +28,12 @@ from plume_rl.modules import (
     gaussian_exploration,
     input_dim,
     lstm_actor,
+    lstm_gaussian_actor,
+    lstm_value,
     make_primers,
     mlp_actor,
+    mlp_gaussian_actor,
+    mlp_value,
     ou_exploration,
     q_critic,
 )
@@ -42,6 +46,7 @@ __all__ = [
     "ddpg_networks",
     "exploration_module",
     "expert_data",
+    "ppo_networks",
     "seed_everything",
     "stored_keys",
     "training_env",
@@ -184,6 +189,62 @@ def ddpg_networks(
     with torch.no_grad():  # materialise shapes once
         critic(actor(env.reset()))
     return actor, critic, builder, kwargs
+
+
+def ppo_networks(
+    env: EnvBase,
+    *,
+    recurrent: bool,
+    hidden: tuple[int, ...] | list[int],
+    lstm_hidden: int = 64,
+    actor_layers: int = 1,
+    critic_layers: int = 1,
+    frame: str = "absolute",
+    shortcut: bool = False,
+    device: str = "cpu",
+) -> tuple[TensorDictModuleBase, TensorDictModuleBase, str, dict[str, Any]]:
+    """The Gaussian actor and the value network of the PPO recipes, with their primers appended to ``env``.
+
+    Both read ``observation``, plus ``history`` when the env has it (the LSTMs concatenated at every step). With
+    ``shortcut`` the LSTM networks' heads also read the current input (:func:`~plume_rl.modules.lstm_actor`).
+
+    Returns:
+        ``(actor, value, builder, actor_kwargs)``: the policy-file builder (``module:function``) and its arguments.
+    """
+    in_key = ["observation", "history"] if "history" in env.observation_spec.keys() else "observation"
+    obs_dim = input_dim(env, in_key)
+    if recurrent:
+        builder = "plume_rl.modules:lstm_gaussian_actor"
+        kwargs: dict[str, Any] = dict(
+            obs_dim=obs_dim, in_key=in_key, hidden_size=lstm_hidden, num_layers=actor_layers, head=list(hidden)
+        )
+        kwargs["frame"] = frame
+        if shortcut:  # only when set: earlier policy files keep their arguments
+            kwargs["shortcut"] = True
+        actor = lstm_gaussian_actor(**kwargs)
+        value = lstm_value(
+            obs_dim,
+            in_key=in_key,
+            hidden_size=lstm_hidden,
+            num_layers=critic_layers,
+            head=list(hidden),
+            shortcut=shortcut,
+        )
+        for primer in make_primers(actor, value):  # after InitTracker: states in the specs, zeroed at reset
+            env.append_transform(primer)
+    else:
+        if shortcut:
+            raise ValueError("shortcut is for the LSTM networks: the MLP ones read the observation already")
+        builder = "plume_rl.modules:mlp_gaussian_actor"
+        kwargs = dict(obs_dim=obs_dim, in_key=in_key, hidden=list(hidden), frame=frame)
+        actor = mlp_gaussian_actor(**kwargs)
+        value = mlp_value(obs_dim, in_key=in_key, hidden=list(hidden))
+    actor, value = actor.to(device), value.to(device)
+    with torch.no_grad():  # materialise any lazy shapes on one reset
+        td0 = env.reset()
+        actor(td0)
+        value(td0)
+    return actor, value, builder, kwargs
 
 
 def exploration_module(
