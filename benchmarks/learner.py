@@ -1,6 +1,6 @@
 """The cost of learning: one update per recipe, collection at the recipe's env set-up, and whole-training frames/s.
 
-    python benchmarks/learner.py                                   # every DDPG recipe, the reference update too
+    python benchmarks/learner.py                                   # every recipe, the reference update too
     python benchmarks/learner.py --recipes lstm_ddpg_supervised --repeats 50
     python benchmarks/learner.py --train-frames 20000              # + a short training run per recipe (frames/s),
                                                                    #   and the reference loop beside it
@@ -20,7 +20,12 @@ uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with
   recipe a second run gives the loop as the recipe runs it after a token pretraining: expert share in every batch,
   the BC term, and (with DAgger rounds) the expert labelling every step. Neither counts validation evaluations or
   checkpoints of the replay buffer, which the recipe's own frames/s (its summary) includes;
-* **reference loop** (with ``--train-frames``, LSTM recipes): the training loop issue 10 started from, rebuilt on
+* for the PPO recipes, **update** is one PPO step (``ClipPPOLoss`` on a minibatch of ``optim.batch_size`` env rows,
+  or transitions, of one collected batch; backward, clip, Adam), its **reference** (``lstm_ppo``) the same step with
+  the LSTMs as torchrl's ``LSTMModule``, which packs the pieces of a sequence that restarts inside
+  (:class:`plume_rl.modules.lstm._SelectedLSTM` pads and unrolls them together); **collect** the recipe's collector
+  over two batches; **train** the recipe's loop (no evaluations);
+* **reference loop** (with ``--train-frames``, LSTM DDPG recipes): the training loop issue 10 started from, rebuilt on
   today's env and timed in the same invocation, so that the ratio does not depend on the hour (this host's speed
   varies by up to ~1.7x): 16 vehicles on 16 plumes, the paper's actor collecting with the recipe's exploration,
   8 reference updates per batch. Issue 10 measured that loop at ~650 frames/s; today's env and LSTM step make the
@@ -32,6 +37,7 @@ Quote medians; the machine has 2 cores and is shared (say when another job ran b
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import statistics
 import tempfile
@@ -40,11 +46,12 @@ import time
 import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
-from torchrl.modules import set_recurrent_mode
+from torchrl.modules import LSTMModule, set_recurrent_mode
 
 from plume_rl.modules import input_dim, lstm_critic, make_primers
-from plume_rl.training.blocks import ddpg_networks, exploration_module, stored_keys, training_env
-from plume_rl.training.losses import ddpg_loss
+from plume_rl.modules.lstm import _SelectedLSTM
+from plume_rl.training.blocks import ddpg_networks, exploration_module, ppo_networks, stored_keys, training_env
+from plume_rl.training.losses import ddpg_loss, ppo_loss
 from plume_rl.training.recipe import load_recipe
 from plume_rl.training.replay import TrajectoryIds, make_replay_buffer, sample_batch
 from plume_rl.training.td3 import TD3Learner
@@ -222,9 +229,105 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int, ove
     return out
 
 
+def _packed_reference(module: torch.nn.Module) -> torch.nn.Module:
+    """A copy of ``module`` whose LSTMs are torchrl's ``LSTMModule`` itself: sequences with resets packed, as before."""
+    ref = copy.deepcopy(module)
+    for sub in ref.modules():
+        if isinstance(sub, _SelectedLSTM):
+            sub.__class__ = LSTMModule
+    return ref
+
+
+def bench_ppo(recipe: str, repeats: int, train_frames: int, overrides: list[str] = ()) -> dict:
+    """One PPO step (a minibatch of ``optim.batch_size`` env rows, or transitions), collection, the training loop.
+
+    The step is the recipe's: ``ClipPPOLoss`` on a minibatch of one collected batch (GAE computed once), backward,
+    gradient clip, Adam. For ``lstm_ppo`` the reference is the same step with the LSTMs as torchrl's ``LSTMModule``
+    (which packs the pieces of a sequence with resets inside; the recipe pads and unrolls them together).
+    """
+    cfg = load_recipe(recipe, overrides)
+    o = cfg.optim
+    env = training_env(
+        cfg.scenario,
+        cfg.env.num_envs,
+        seed=0,
+        history=cfg.env.history,
+        window=cfg.env.window,
+        extra_features=cfg.env.extra_features,
+        overrides=cfg.env.training_overrides(),
+    )
+    m = cfg.model
+    actor, value, _, _ = ppo_networks(
+        env,
+        recurrent=cfg.recurrent,
+        hidden=list(m.hidden),
+        lstm_hidden=m.lstm_hidden,
+        actor_layers=m.actor_layers,
+        critic_layers=m.critic_layers,
+        frame=m.frame,
+        shortcut=m.shortcut,
+    )
+    frames = cfg.collector.frames_per_batch
+    collector = Collector(env, actor, frames_per_batch=frames, total_frames=2 * frames)
+    t0 = time.perf_counter()
+    batches = [data.clone() for data in collector]
+    collect_fps = 2 * frames / (time.perf_counter() - t0)
+    collector.shutdown()
+    data = batches[-1]  # a batch of the running env (the first one starts from a reset of every row)
+
+    def stepper(actor: torch.nn.Module, value: torch.nn.Module):
+        loss, gae = ppo_loss(
+            actor, value, gamma=o.gamma, lmbda=o.gae_lambda, clip_epsilon=o.clip_epsilon, entropy_coef=o.entropy_coef
+        )
+        gae.deactivate_vmap = cfg.recurrent
+        params = [*actor.parameters(), *value.parameters()]
+        optim = torch.optim.Adam(params, lr=o.lr_actor)
+        batch = data.clone()
+        with torch.no_grad(), set_recurrent_mode(cfg.recurrent):
+            gae(batch)
+        rows = batch if cfg.recurrent else batch.reshape(-1)
+        minibatches = iter([rows[idx] for idx in torch.randperm(rows.shape[0]).split(o.batch_size)] * (repeats + 3))
+
+        def step() -> None:
+            with set_recurrent_mode(cfg.recurrent):
+                out = loss(next(minibatches))
+            total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+            optim.zero_grad(set_to_none=True)
+            total.backward()
+            torch.nn.utils.clip_grad_norm_(params, o.max_grad_norm)
+            optim.step()
+
+        return step
+
+    out = {
+        "recipe": recipe,
+        "batch": f"{o.batch_size} x {data.shape[-1]}" if cfg.recurrent else f"{o.batch_size}",
+        "update_ms": _median_ms(stepper(actor, value), repeats),
+        "collect_fps": collect_fps,
+    }
+    if cfg.recurrent:
+        out["reference_ms"] = _median_ms(stepper(_packed_reference(actor), _packed_reference(value)), repeats)
+    if train_frames:
+        from plume_rl.training.runner import train
+
+        over = [
+            f"collector.total_frames={train_frames}",
+            "eval.every_frames=0",
+            "eval.keep_best=false",
+            "eval.finalists=1",
+            "eval.episodes=100",
+        ]
+        with tempfile.TemporaryDirectory() as root:
+            _, summary = train(recipe, [*overrides, *over], root=root)
+        out["train_fps"] = summary["training"]["frames_per_s"]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--recipes", nargs="+", default=["lstm_ddpg_supervised", "lstm_ddpg", "ddpg"])
+    parser.add_argument(
+        "--recipes", nargs="+", default=["lstm_ddpg_supervised", "lstm_ddpg", "ddpg", "lstm_ppo", "ppo"]
+    )
     parser.add_argument("--repeats", type=int, default=30, help="updates timed per recipe (median)")
     parser.add_argument("--collect-frames", type=int, default=16384, help="frames collected to fill the buffer")
     parser.add_argument("--train-frames", type=int, default=0, help="frames of a short training run (0: none)")
@@ -236,11 +339,16 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} threads; medians of {args.repeats} updates; overrides {args.set}")
     for recipe in args.recipes:
-        r = bench(recipe, args.repeats, args.collect_frames, args.train_frames, args.set)
+        if load_recipe(recipe, args.set).algorithm in ("ppo", "lstm_ppo"):
+            r = bench_ppo(recipe, args.repeats, args.train_frames, args.set)
+        else:
+            r = bench(recipe, args.repeats, args.collect_frames, args.train_frames, args.set)
         line = f"{r['recipe']:<22} batch {r['batch']:<8} update {r['update_ms']:6.1f} ms"
         if "reference_ms" in r:
             line += f" (reference {r['reference_ms']:6.1f} ms, {r['reference_ms'] / r['update_ms']:.1f}x)"
-        line += f"  sample {r['sample_ms']:5.1f} ms  collect {r['collect_fps']:7.0f} frames/s"
+        if "sample_ms" in r:  # PPO steps on the collected batch: no sampling
+            line += f"  sample {r['sample_ms']:5.1f} ms"
+        line += f"  collect {r['collect_fps']:7.0f} frames/s"
         if "train_fps" in r:
             line += f"  train {r['train_fps']:6.0f} frames/s"
         if "recipe_fps" in r:

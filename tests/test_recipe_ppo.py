@@ -194,3 +194,15 @@ def test_checkpoint_every_sets_the_checkpoint_cadence_and_the_last_batch_is_kept
     saved = sorted(p.name for p in (run_dir / "checkpoints").glob("step-*.pt"))
     assert saved == ["step-256.pt", "step-384.pt"]  # after batch 2, and after the last (batch 3)
     assert Checkpointer(run_dir).last_step() == 384
+
+
+def test_ppo_networks_read_the_window_and_refuse_a_shortcut_for_the_mlp():
+    from plume_rl.training.blocks import ppo_networks, training_env
+
+    env = training_env("paper", 4, seed=0, history=8)
+    actor, value, builder, kwargs = ppo_networks(env, recurrent=True, hidden=[16], lstm_hidden=8, shortcut=True)
+    assert builder == "plume_rl.modules:lstm_gaussian_actor"
+    assert kwargs["in_key"] == ["observation", "history"] and kwargs["shortcut"] is True
+    assert {"actor_rec", "value_rec"} <= set(env.observation_spec.keys())  # the primers, appended to the env
+    with pytest.raises(ValueError, match="shortcut is for the LSTM networks"):
+        ppo_networks(training_env("paper", 4, seed=0), recurrent=False, hidden=[16], shortcut=True)
