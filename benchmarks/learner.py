@@ -67,6 +67,36 @@ def _median_ms(fn, repeats: int, warmup: int = 3) -> float:
     return 1e3 * statistics.median(times)
 
 
+def _recipe_env(cfg, **kwargs):
+    """The recipe's training env (seed 0), as its script builds it."""
+    return training_env(
+        cfg.scenario,
+        cfg.env.num_envs,
+        seed=0,
+        history=cfg.env.history,
+        window=cfg.env.window,
+        extra_features=cfg.env.extra_features,
+        overrides=cfg.env.training_overrides(),
+        **kwargs,
+    )
+
+
+def _train_fps(recipe: str, overrides: list[str], frames: int) -> float:
+    """Frames/s of ``plume-rl train RECIPE`` on ``frames`` frames without evaluations, from its summary."""
+    from plume_rl.training.runner import train
+
+    bare = [
+        f"collector.total_frames={frames}",
+        "eval.every_frames=0",
+        "eval.keep_best=false",
+        "eval.finalists=1",
+        "eval.episodes=100",
+    ]
+    with tempfile.TemporaryDirectory() as root:
+        _, summary = train(recipe, [*overrides, *bare], root=root)
+    return summary["training"]["frames_per_s"]
+
+
 def _reference_learner(cfg, env) -> tuple[torch.nn.Module, callable]:
     """The pre-issue-10 learner: torchrl's DDPGLoss, the paper's obs+action LSTM critic, one flat split sequence.
 
@@ -148,16 +178,7 @@ def _reference_loop(cfg, frames: int) -> float:
 def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int, overrides: list[str] = ()) -> dict:
     cfg = load_recipe(recipe, overrides)
     o, x = cfg.optim, cfg.exploration
-    env = training_env(
-        cfg.scenario,
-        cfg.env.num_envs,
-        seed=0,
-        history=cfg.env.history,
-        window=cfg.env.window,
-        extra_features=cfg.env.extra_features,
-        privileged=cfg.model.privileged_critic,
-        overrides=cfg.env.training_overrides(),
-    )
+    env = _recipe_env(cfg, privileged=cfg.model.privileged_critic)
     actor, critic, _, _ = ddpg_networks(env, recurrent=cfg.recurrent, **dataclasses.asdict(cfg.model))
     explore = exploration_module(
         x.kind, env.action_spec_unbatched, sigma_init=x.sigma_init, sigma_end=x.sigma_end, annealing_frames=1000
@@ -203,29 +224,15 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int, ove
         flat = rb.sample(o.batch_size * seq)
         out["reference_ms"] = _median_ms(lambda: reference(flat), repeats)
     if train_frames:
-        from plume_rl.training.runner import train
-
-        over = [
-            f"collector.total_frames={train_frames}",
-            "eval.every_frames=0",
-            "eval.keep_best=false",
-            "eval.finalists=1",
-            "eval.episodes=100",
-            "optim.actor_delay_frames=0",
-        ]
-        bare = ["pretrain.episodes=0", "pretrain.demos=null"]
-        with tempfile.TemporaryDirectory() as root:
-            _, summary = train(recipe, [*overrides, *over, *bare], root=root)
-        out["train_fps"] = summary["training"]["frames_per_s"]
+        bare = ["optim.actor_delay_frames=0", "pretrain.episodes=0", "pretrain.demos=null"]
+        out["train_fps"] = _train_fps(recipe, [*overrides, *bare], train_frames)
         if cfg.recurrent:
             out["reference_train_fps"] = _reference_loop(cfg, train_frames)
         if cfg.pretrain.enabled:  # the recipe's own loop: expert share, BC term, DAgger labels; a token pretraining
             token = ["pretrain.episodes=200", "pretrain.bc_steps=50", "pretrain.critic_steps=20"]
             if cfg.pretrain.dagger_rounds:
                 token += ["pretrain.dagger_rounds=1", "pretrain.dagger_frames=2048", "pretrain.dagger_bc_steps=20"]
-            with tempfile.TemporaryDirectory() as root:
-                _, summary = train(recipe, [*overrides, *over, *token], root=root)
-            out["recipe_fps"] = summary["training"]["frames_per_s"]
+            out["recipe_fps"] = _train_fps(recipe, [*overrides, "optim.actor_delay_frames=0", *token], train_frames)
     return out
 
 
@@ -247,15 +254,7 @@ def bench_ppo(recipe: str, repeats: int, train_frames: int, overrides: list[str]
     """
     cfg = load_recipe(recipe, overrides)
     o = cfg.optim
-    env = training_env(
-        cfg.scenario,
-        cfg.env.num_envs,
-        seed=0,
-        history=cfg.env.history,
-        window=cfg.env.window,
-        extra_features=cfg.env.extra_features,
-        overrides=cfg.env.training_overrides(),
-    )
+    env = _recipe_env(cfg)
     m = cfg.model
     actor, value, _, _ = ppo_networks(
         env,
@@ -308,18 +307,7 @@ def bench_ppo(recipe: str, repeats: int, train_frames: int, overrides: list[str]
     if cfg.recurrent:
         out["reference_ms"] = _median_ms(stepper(_packed_reference(actor), _packed_reference(value)), repeats)
     if train_frames:
-        from plume_rl.training.runner import train
-
-        over = [
-            f"collector.total_frames={train_frames}",
-            "eval.every_frames=0",
-            "eval.keep_best=false",
-            "eval.finalists=1",
-            "eval.episodes=100",
-        ]
-        with tempfile.TemporaryDirectory() as root:
-            _, summary = train(recipe, [*overrides, *over], root=root)
-        out["train_fps"] = summary["training"]["frames_per_s"]
+        out["train_fps"] = _train_fps(recipe, list(overrides), train_frames)
     return out
 
 

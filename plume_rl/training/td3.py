@@ -18,7 +18,7 @@ and evaluates the heads at the data action (value loss), the actor's action (act
 embedding) and the smoothed target action (the clipped double-Q target).
 
 Every network runs on the batch's tensors (:func:`plume_rl.modules.on_tensors.forward_entries`), not through
-tensordict: the same numbers, at about 10 % less time per update of the LSTM recipes.
+tensordict: the same numbers, in ~12–15 % less time per update of the LSTM recipes (docs/training.md).
 
 The TD target is ``y = r + γ (1 − terminated) min_j Q'_j(z'_{t+1}, π'(o_{t+1}) + ε)``, with ``ε`` Gaussian noise of
 ``policy_noise`` rad clipped to ``±noise_clip`` (target-policy smoothing). The actor loss is ``−Q_1 / mean|Q_1|``,
