@@ -13,7 +13,8 @@ uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with
   batch (``optim.batch_size`` slices of ``replay.slice_len`` steps, or transitions);
 * **reference**: for the LSTM recipes, the same batch through the learner this project used before issue 10:
   ``torchrl.objectives.DDPGLoss`` with the paper's critic (an LSTM over observation and action, 3 layers, zero
-  initial state), one flat sequence split at the slice starts;
+  initial state), one flat sequence split at the slice starts, its LSTMs torchrl's ``LSTMModule`` as issue 10's
+  code ran them (until the fifteenth session the project's, whose sequences now skip ``LSTMModule``'s packing);
 * **collect**: frames/s of the recipe's collector (env + transforms + actor + exploration);
 * **train** (with ``--train-frames``): frames/s of the training loop of ``plume-rl train`` (collection, storage and
   ``optim.updates_per_batch`` updates per batch), read from the run's summary; no pretraining. For a supervised
@@ -28,8 +29,8 @@ uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with
 * **reference loop** (with ``--train-frames``, LSTM DDPG recipes): the training loop issue 10 started from, rebuilt on
   today's env and timed in the same invocation, so that the ratio does not depend on the hour (this host's speed
   varies by up to ~1.7x): 16 vehicles on 16 plumes, the paper's actor collecting with the recipe's exploration,
-  8 reference updates per batch. Issue 10 measured that loop at ~650 frames/s; today's env and LSTM step make the
-  rebuilt one faster than it was, so the ratio is a lower bound of the speed-up.
+  8 reference updates per batch, the LSTMs ``LSTMModule`` as above. Issue 10 measured that loop at ~650 frames/s;
+  today's env makes the rebuilt one faster than it was, so the ratio is a lower bound of the speed-up.
 
 Quote medians; the machine has 2 cores and is shared (say when another job ran beside it).
 """
@@ -97,6 +98,19 @@ def _train_fps(recipe: str, overrides: list[str], frames: int) -> float:
     return summary["training"]["frames_per_s"]
 
 
+def _torchrl_lstms(module: torch.nn.Module) -> torch.nn.Module:
+    """A copy of ``module`` whose LSTMs are torchrl's ``LSTMModule`` itself, as issue 10's code ran them.
+
+    Its step goes through ``LSTMModule``'s bookkeeping, and a sequence that restarts inside is packed (the project's
+    LSTMs compute the step on the tensors they read, and pad the pieces of such a sequence into one fused call).
+    """
+    ref = copy.deepcopy(module)
+    for sub in ref.modules():
+        if isinstance(sub, _SelectedLSTM):
+            sub.__class__ = LSTMModule
+    return ref
+
+
 def _reference_learner(cfg, env) -> tuple[torch.nn.Module, callable]:
     """The pre-issue-10 learner: torchrl's DDPGLoss, the paper's obs+action LSTM critic, one flat split sequence.
 
@@ -109,6 +123,7 @@ def _reference_learner(cfg, env) -> tuple[torch.nn.Module, callable]:
     obs_dim = input_dim(env, "observation")
     actor = lstm_actor(obs_dim, hidden_size=m.lstm_hidden, num_layers=m.actor_layers, head=m.hidden, frame=m.frame)
     critic = lstm_critic(obs_dim, hidden_size=m.lstm_hidden, num_layers=3, head=m.hidden, frame=m.frame)
+    actor, critic = _torchrl_lstms(actor), _torchrl_lstms(critic)  # issue 10's LSTMs (since the fifteenth session)
 
     def with_critic_state(batch_flat):
         td = batch_flat.copy()  # the reference critic's 3-layer state under critic_rec, replacing any stored one
@@ -236,15 +251,6 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int, ove
     return out
 
 
-def _packed_reference(module: torch.nn.Module) -> torch.nn.Module:
-    """A copy of ``module`` whose LSTMs are torchrl's ``LSTMModule`` itself: sequences with resets packed, as before."""
-    ref = copy.deepcopy(module)
-    for sub in ref.modules():
-        if isinstance(sub, _SelectedLSTM):
-            sub.__class__ = LSTMModule
-    return ref
-
-
 def bench_ppo(recipe: str, repeats: int, train_frames: int, overrides: list[str] = ()) -> dict:
     """One PPO step (a minibatch of ``optim.batch_size`` env rows, or transitions), collection, the training loop.
 
@@ -305,7 +311,7 @@ def bench_ppo(recipe: str, repeats: int, train_frames: int, overrides: list[str]
         "collect_fps": collect_fps,
     }
     if cfg.recurrent:
-        out["reference_ms"] = _median_ms(stepper(_packed_reference(actor), _packed_reference(value)), repeats)
+        out["reference_ms"] = _median_ms(stepper(_torchrl_lstms(actor), _torchrl_lstms(value)), repeats)
     if train_frames:
         out["train_fps"] = _train_fps(recipe, list(overrides), train_frames)
     return out
