@@ -5,8 +5,8 @@
 #   model.shortcut: the Gaussian and value heads read them too beside the LSTM's output (as lstm_ddpg);
 # - the upflow frame, 128 vehicles on 32 plumes and 8,192 frames per batch, as ppo;
 # - 8 sequences (of 64 steps) per minibatch: 64 updates per batch, as ppo's 512-transition minibatches;
-# - 2M frames (95.6 +- 2.8 % over seeds 0-2; 1M: 89.8 +- 8.0 %), 20 min 47 s alone; the final policy is the best of 4
-#   finalists.
+# - 2.5M frames (97.5 +- 1.9 % over seeds 0-2, 17 min 49 s alone; 2M: 95.6 +- 2.8 %, 1M: 89.8 +- 8.0 %); the final
+#   policy is the best of 4 finalists.
 name: lstm_ppo
 algorithm: lstm_ppo
 description: "Recurrent PPO, LSTM actor/value on the observation and an 8-step window"
@@ -34,7 +34,7 @@ optim:
   ppo_epochs: 4
 collector:
   frames_per_batch: 8192
-  total_frames: 2000000      # 245 batches
+  total_frames: 2500000      # 306 batches
 eval:
   episodes: 1000
   every_frames: 100000

@@ -28,9 +28,8 @@ import time
 import torch
 from torchrl.modules import set_recurrent_mode
 
-from plume_rl.modules import input_dim, lstm_gaussian_actor, lstm_value, make_primers, mlp_gaussian_actor, mlp_value
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes
-from plume_rl.training.blocks import anneal_learning_rates, expert_data, seed_everything, stored_keys
+from plume_rl.training.blocks import anneal_learning_rates, expert_data, ppo_networks, seed_everything, stored_keys
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.finals import BestByValidation, final_actors, save_and_evaluate, set_aside_finals
@@ -51,7 +50,6 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         The final evaluation's summary (:attr:`plume_rl.evaluation.EvaluationReport.summary`).
     """
     run_dir = pathlib.Path(run_dir)
-    device = torch.device(cfg.device)
     if cfg.algorithm not in ("ppo", "lstm_ppo"):
         raise ValueError(f"train_ppo.py trains the ppo / lstm_ppo recipes, not {cfg.algorithm!r}")
 
@@ -74,49 +72,19 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     base_env = env.base_env
     dt = base_env.scenario.dt
 
-    # ---- networks --------------------------------------------------------------------------------------------
-    if cfg.recurrent:
-        # the LSTMs read the window of (o, a) pairs beside the observation at every step when env.history > 0
-        in_key = ["observation", "history"] if cfg.env.history > 0 else "observation"
-        obs_dim = input_dim(env, in_key)
-        builder = "plume_rl.modules:lstm_gaussian_actor"
-        actor_kwargs = {
-            "obs_dim": obs_dim,
-            "in_key": in_key,
-            "hidden_size": cfg.model.lstm_hidden,
-            "num_layers": cfg.model.actor_layers,
-            "head": list(cfg.model.hidden),
-            "frame": cfg.model.frame,
-            **({"shortcut": True} if cfg.model.shortcut else {}),  # only when set: earlier policy files unchanged
-        }
-        actor = lstm_gaussian_actor(**actor_kwargs)
-        value = lstm_value(
-            obs_dim,
-            in_key=in_key,
-            hidden_size=cfg.model.lstm_hidden,
-            num_layers=cfg.model.critic_layers,
-            head=list(cfg.model.hidden),
-            shortcut=cfg.model.shortcut,
-        )
-        for primer in make_primers(actor, value):  # after InitTracker: states in the specs, zeroed at reset
-            env.append_transform(primer)
-    else:
-        in_key = ["observation", "history"] if cfg.env.history > 0 else "observation"
-        obs_dim = input_dim(env, in_key)
-        builder = "plume_rl.modules:mlp_gaussian_actor"
-        actor_kwargs = {
-            "obs_dim": obs_dim,
-            "in_key": in_key,
-            "hidden": list(cfg.model.hidden),
-            "frame": cfg.model.frame,
-        }
-        actor = mlp_gaussian_actor(**actor_kwargs)
-        value = mlp_value(obs_dim, in_key=in_key, hidden=list(cfg.model.hidden))
-    actor, value = actor.to(device), value.to(device)
-    with torch.no_grad():  # materialise any lazy shapes on one reset
-        td0 = env.reset()
-        actor(td0)
-        value(td0)
+    # ---- networks: Gaussian actor and value (LSTMs with their primers when recurrent), on the observation and the
+    # window of (o, a) pairs when env.history > 0 ------------------------------------------------------------------
+    actor, value, builder, actor_kwargs = ppo_networks(
+        env,
+        recurrent=cfg.recurrent,
+        hidden=list(cfg.model.hidden),
+        lstm_hidden=cfg.model.lstm_hidden,
+        actor_layers=cfg.model.actor_layers,
+        critic_layers=cfg.model.critic_layers,
+        frame=cfg.model.frame,
+        shortcut=cfg.model.shortcut,
+        device=cfg.device,
+    )
 
     # ---- loss, GAE, one Adam with a learning rate per network --------------------------------------------------
     loss_module, gae = ppo_loss(

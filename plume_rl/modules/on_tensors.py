@@ -3,9 +3,10 @@
 A learner update runs each network a few times over one batch. Through TensorDict every call of every sub-module
 pays for key lookups, shape checks, wrappers and, in an ``LSTMModule``, reshapes of the whole tensordict and a
 zero-padded state at every step: on this project's small networks that bookkeeping was ~12–15 % of a TD3 update
-(docs/training.md, "The learner's cost"). :func:`forward_entries` walks the same module tree over a plain ``dict`` of entries and calls
-the same ``nn.Module``\\ s on the same tensors in the same order, so the outputs, their gradients and the random draws
-are those of the tensordict forward (tested to the bit in ``tests/test_on_tensors.py``):
+(docs/training.md, "The learner's cost"). :func:`forward_entries` walks the same module tree over a plain ``dict``
+of entries and calls the same ``nn.Module``\\ s on the same tensors in the same order, so the outputs, their
+gradients and the random draws are those of the tensordict forward (tested to the bit in
+``tests/test_on_tensors.py``):
 
 * a ``TensorDictSequential`` (the exact class) runs its modules in order;
 * a ``TensorDictModule`` (the exact class) calls its ``nn.Module`` on its ``in_keys`` and writes its ``out_keys``;
