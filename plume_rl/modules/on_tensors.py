@@ -59,9 +59,7 @@ def forward_entries(
     elif type(module) is TensorDictModule:
         out = module.module(*(entries[k] for k in module.in_keys))
         outs = (out,) if isinstance(out, torch.Tensor) else out
-        if len(outs) != len(module.out_keys):
-            raise ValueError(f"{module} returned {len(outs)} outputs for the out_keys {module.out_keys}")
-        entries.update(zip(module.out_keys, outs, strict=True))
+        entries.update(zip(module.out_keys, outs, strict=True))  # a count that differs from out_keys raises
     elif isinstance(module, _SelectedLSTM):
         _lstm_entries(module, entries, recurrent)
     else:

@@ -123,6 +123,11 @@ def training_env(
     return env
 
 
+def _network_input(env: EnvBase) -> str | list[str]:
+    """What the recipes' networks read: ``observation``, and the ``history`` window beside it when the env has one."""
+    return ["observation", "history"] if "history" in env.observation_spec.keys() else "observation"
+
+
 def ddpg_networks(
     env: EnvBase,
     *,
@@ -153,7 +158,7 @@ def ddpg_networks(
     """
     if shortcut and not recurrent:
         raise ValueError("shortcut is for the LSTM networks: the MLP ones read the observation already")
-    in_key = ["observation", "history"] if "history" in env.observation_spec.keys() else "observation"
+    in_key = _network_input(env)
     obs_dim = input_dim(env, in_key)
     if recurrent:
         kwargs = dict(obs_dim=obs_dim, hidden_size=lstm_hidden, num_layers=actor_layers, head=list(hidden), frame=frame)
@@ -211,14 +216,18 @@ def ppo_networks(
     Returns:
         ``(actor, value, builder, actor_kwargs)``: the policy-file builder (``module:function``) and its arguments.
     """
-    in_key = ["observation", "history"] if "history" in env.observation_spec.keys() else "observation"
+    in_key = _network_input(env)
     obs_dim = input_dim(env, in_key)
     if recurrent:
         builder = "plume_rl.modules:lstm_gaussian_actor"
         kwargs: dict[str, Any] = dict(
-            obs_dim=obs_dim, in_key=in_key, hidden_size=lstm_hidden, num_layers=actor_layers, head=list(hidden)
+            obs_dim=obs_dim,
+            in_key=in_key,
+            hidden_size=lstm_hidden,
+            num_layers=actor_layers,
+            head=list(hidden),
+            frame=frame,
         )
-        kwargs["frame"] = frame
         if shortcut:  # only when set: earlier policy files keep their arguments
             kwargs["shortcut"] = True
         actor = lstm_gaussian_actor(**kwargs)
