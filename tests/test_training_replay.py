@@ -9,8 +9,10 @@ from plume_rl.training.replay import (
     MASK_KEY,
     TRAJ_KEY,
     TrajectoryIds,
+    _plain_slices,
     make_replay_buffer,
     n_step_transitions,
+    sample_batch,
 )
 
 
@@ -98,6 +100,50 @@ def test_cached_trajectory_bounds_sample_what_the_uncached_sampler_samples(monke
             torch.manual_seed(s)
             b = reference.sample(32)
             assert (a == b).all()
+
+
+def _flagged(ids_and_lengths):
+    """Episodes with the flags a collector writes: ``is_init`` at each start, ``next`` done / terminated at each end."""
+    data = _episodes(ids_and_lengths)
+    first = torch.ones_like(data["step"], dtype=torch.bool)
+    first[1:] = data[TRAJ_KEY][1:] != data[TRAJ_KEY][:-1]
+    last = torch.roll(first, -1)
+    data.set("is_init", first.unsqueeze(-1))
+    data.set(("next", "done"), last.unsqueeze(-1))
+    data.set(("next", "terminated"), (last & (data[TRAJ_KEY] % 2 == 0)).unsqueeze(-1))
+    data.set(("next", "truncated"), (last & (data[TRAJ_KEY] % 2 == 1)).unsqueeze(-1))
+    return data
+
+
+@pytest.mark.parametrize("flags", [True, False])
+@pytest.mark.parametrize(
+    "writes",
+    [
+        [[(0, 30), (1, 12), (2, 9)]],  # every trajectory at least a slice long: no padding, no mask from the sampler
+        [[(0, 5), (1, 12)], [(2, 20)], [(3, 3), (4, 30)]],  # short ones; the third write wraps past 60 rows
+        [[(0, 70)], [(1, 25)]],  # a trajectory longer than the buffer, then a wrap that cuts it
+    ],
+)
+def test_sampled_slices_are_torchrls_to_the_bit(writes, flags):
+    # sample_batch gathers the slices itself (plume_rl.training.replay._sample_slices): every entry, the flags the
+    # sampler sets, the mask, the index and the generator's state afterwards must be rb.sample's
+    rb = make_replay_buffer(60, None, slice_len=8, pad=True)
+    for chunk in writes:
+        rb.extend(_flagged(chunk) if flags else _episodes(chunk))
+        assert _plain_slices(rb, 8)  # the fast path, not rb.sample itself
+        for s in range(3):
+            torch.manual_seed(s)
+            ref = rb.sample(24 * 8)
+            ref_rng = torch.get_rng_state()
+            torch.manual_seed(s)
+            fast = sample_batch(rb, 24, 8)
+            assert torch.equal(torch.get_rng_state(), ref_rng)
+            if MASK_KEY not in ref.keys(True, True):  # sample_batch always carries one
+                ref.set(MASK_KEY, torch.ones(ref.shape[0], dtype=torch.bool))
+            ref = ref.reshape(24, 8)
+            assert set(fast.keys(True, True)) == set(ref.keys(True, True))
+            for key in ref.keys(True, True):
+                assert fast[key].dtype == ref[key].dtype and torch.equal(fast[key], ref[key]), key
 
 
 def _reference_n_step(data, n, gamma):

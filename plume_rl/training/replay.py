@@ -189,14 +189,92 @@ def sample_batch(rb: TensorDictReplayBuffer, n: int, slice_len: int | None = Non
     """``n`` transitions ``[n]``, or ``n`` padded slices ``[n, slice_len]`` from a ``pad=True`` slice buffer.
 
     :data:`MASK_KEY` is always there for slices (the sampler leaves it out when no slice needed padding), so that
-    batches from several buffers concatenate.
+    batches from several buffers concatenate. Slices from a buffer of :func:`make_replay_buffer` come through
+    :func:`_sample_slices`: ``rb.sample``'s batch to the bit, gathered once (faster: docs/training.md).
     """
     if slice_len is None:
         return rb.sample(n)
+    if _plain_slices(rb, slice_len):
+        return _sample_slices(rb, n, slice_len)
     batch = rb.sample(n * slice_len)
     if MASK_KEY not in batch.keys(True, True):
         batch.set(MASK_KEY, torch.ones(batch.shape[0], dtype=torch.bool, device=batch.device))
     return batch.reshape(n, slice_len)
+
+
+def _plain_slices(rb: TensorDictReplayBuffer, slice_len: int) -> bool:
+    """Whether ``rb`` samples as :func:`make_replay_buffer` set it up (``pad=True``), nothing added on top."""
+    sampler = rb.sampler
+    return (
+        type(sampler) is SliceSampler
+        and sampler.slice_len == slice_len
+        and sampler.traj_key == TRAJ_KEY
+        and sampler.pad_output
+        and not sampler.strict_length
+        and not any(sampler.span)
+        and sampler.truncated_key == ("next", "truncated")
+        and sampler.init_key == "is_init"
+        and type(rb.storage) is LazyTensorStorage
+        and rb.storage.ndim == 1
+        and (rb._transform is None or not len(rb._transform))
+        and getattr(rb, "_sample_unit", None) is None
+        and not getattr(rb, "_prefetch", None)
+        and not getattr(rb._writer, "tracks_generations", False)
+    )
+
+
+@torch.no_grad()
+def _sample_slices(rb: TensorDictReplayBuffer, n: int, slice_len: int) -> TensorDictBase:
+    """``rb.sample(n * slice_len)`` of a :func:`make_replay_buffer` slice buffer, as :func:`sample_batch` gives it.
+
+    TorchRL's path gathers every entry of the sampled rows twice (once inside the :class:`SliceSampler`, for the
+    three flags it reads; once for the batch), each time through a tensordict slice of the whole storage. Here the
+    sampler's own trajectory bounds (cached per write) and random draws (its generator, in its order: a trajectory
+    per slice, then a start in it) give the same rows, gathered once, leaf by leaf, straight into ``[n,
+    slice_len]``. The entries the sampler adds are set as it sets them: ``("next", "truncated")`` at each slice's
+    last real step; ``("next", "done")`` or-ed with it (``("next", "terminated")`` false where none is stored);
+    ``is_init`` at each slice's first step, or-ed with the stored one (if any); ``index`` (``[n, slice_len, 1]``);
+    :data:`MASK_KEY`, which marks the real steps when some stored trajectory is shorter than a slice (every slice is
+    then padded to ``slice_len`` by repeating its last real step), and is all true otherwise.
+    ``tests/test_training_replay.py`` checks every entry, and the generator's state, against ``rb.sample``, with the
+    buffer wrapped around and not. (``_get_stop_and_length`` and ``_rng`` are the sampler's private attributes of
+    the pinned torchrl 0.14.1: a change there fails that test.)
+    """
+    sampler, storage = rb.sampler, rb.storage
+    start_idx, _, lengths = sampler._get_stop_and_length(storage)  # cached until the next write
+    rng = sampler._rng
+    traj = torch.randint(lengths.shape[0], (n,), device=lengths.device, generator=rng)
+    short = bool((lengths < slice_len).any())  # then every slice is padded, as the sampler does
+    seq = lengths[traj].clamp_max(slice_len) if short else slice_len
+    span = lengths[traj] - seq + 1  # the starts a slice of its length can take
+    rel = (torch.rand(n, device=lengths.device, generator=rng) * span).floor().to(start_idx.dtype)
+    starts = start_idx[traj, 0] + rel
+    steps = torch.arange(slice_len, device=starts.device, dtype=starts.dtype)
+    index = starts.unsqueeze(1) + steps
+    last_real = (seq - 1) if short else torch.full_like(starts, slice_len - 1)
+    if short:
+        real = steps.unsqueeze(0) < seq.unsqueeze(1)
+        index = torch.where(real, index, (starts + last_real.clamp(min=0)).unsqueeze(1))
+    index = index.reshape(-1) % storage.shape[0]
+    shape = (n, slice_len)
+    data = storage._storage.apply(
+        lambda leaf: leaf.index_select(0, index).view(*shape, *leaf.shape[1:]), batch_size=shape
+    )
+    truncated = torch.zeros(*shape, 1, dtype=torch.bool, device=index.device)
+    truncated[torch.arange(n, device=index.device), last_real.clamp(min=0)] = True
+    data.set(("next", "truncated"), truncated)
+    done = data.get(("next", "done"), None)
+    data.set(("next", "done"), truncated.clone() if done is None else done | truncated)
+    if data.get(("next", "terminated"), None) is None:
+        data.set(("next", "terminated"), torch.zeros_like(truncated))
+    stored_init = data.get("is_init", None)
+    if stored_init is not None:  # (without one, the sampler adds none)
+        is_init = torch.zeros_like(stored_init)
+        is_init[:, 0] = True
+        data.set("is_init", is_init | stored_init)
+    data.set(MASK_KEY, real if short else torch.ones(shape, dtype=torch.bool, device=index.device))
+    data.set("index", index.view(*shape, 1))
+    return data
 
 
 @torch.no_grad()
