@@ -89,8 +89,11 @@ class TD3Learner(nn.Module):
         self.gamma, self.tau, self.max_grad_norm = float(gamma), float(tau), float(max_grad_norm)
         self.policy_noise, self.noise_clip, self.actor_every = float(policy_noise), float(noise_clip), int(actor_every)
         self.recurrent = bool(recurrent)
-        self.opt_actor = torch.optim.Adam(actor.parameters(), lr=lr_actor)
-        self.opt_critic = torch.optim.Adam(critic.parameters(), lr=lr_critic)
+        # the parameter lists, walked once (the optimisers hold these same tensors; every update reuses them)
+        self._actor_params, self._critic_params = list(actor.parameters()), list(critic.parameters())
+        self._target_params = [*self.target_actor.parameters(), *self.target_critic.parameters()]
+        self.opt_actor = torch.optim.Adam(self._actor_params, lr=lr_actor)
+        self.opt_critic = torch.optim.Adam(self._critic_params, lr=lr_critic)
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
 
     # ----------------------------------------------------------------------------------------------- state
@@ -107,9 +110,7 @@ class TD3Learner(nn.Module):
     @torch.no_grad()
     def soft_update(self) -> None:
         """``θ' ← (1 − τ) θ' + τ θ`` for both target networks (one fused ``lerp`` over every parameter)."""
-        nets = [*self.actor.parameters(), *self.critic.parameters()]
-        targets = [*self.target_actor.parameters(), *self.target_critic.parameters()]
-        torch._foreach_lerp_(targets, nets, self.tau)
+        torch._foreach_lerp_(self._target_params, [*self._actor_params, *self._critic_params], self.tau)
 
     # ----------------------------------------------------------------------------------------------- pieces
     def _run(self, module: TensorDictModuleBase, entries: Entries, shape: torch.Size) -> Entries:
@@ -196,16 +197,15 @@ class TD3Learner(nn.Module):
         loss_value, cur = self.critic_loss(batch, mask)
         self.opt_critic.zero_grad(set_to_none=True)
         loss_value.backward()
-        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+        nn.utils.clip_grad_norm_(self._critic_params, self.max_grad_norm)
         self.opt_critic.step()
         result = {"loss_value": float(loss_value.detach())}
         self.updates += 1
         if update_actor and int(self.updates) % self.actor_every == 0:
             loss_actor, info = self.actor_loss(cur, mask, bc_weight)
             self.opt_actor.zero_grad(set_to_none=True)
-            actor_params = list(self.actor.parameters())
-            loss_actor.backward(inputs=actor_params)  # not the critic's weight gradients: the actor step needs none
-            nn.utils.clip_grad_norm_(actor_params, self.max_grad_norm)
+            loss_actor.backward(inputs=self._actor_params)  # not the critic's weight gradients: none needed here
+            nn.utils.clip_grad_norm_(self._actor_params, self.max_grad_norm)
             self.opt_actor.step()
             result.update(loss_actor=float(loss_actor.detach()), **info)
         self.soft_update()
