@@ -274,10 +274,9 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     next_eval = (
         cfg.eval.every_frames * (counters["frames"] // cfg.eval.every_frames + 1) if cfg.eval.every_frames else 0
     )
-    t_loop = time.perf_counter()
+    t_loop = t_batch = time.perf_counter()
     frames_at_loop = counters["frames"]
     for data in merged_batches(collector) if collector is not None else ():
-        t0 = time.perf_counter()
         # finished episodes of this batch, in the order they ended
         rows = finished_episodes(data, sc.dt, first_episode=counters["episodes"])
         counters["episodes"] += len(rows)
@@ -301,7 +300,9 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         success = sum(recent) / len(recent) if recent else float("nan")
         metrics = {f"train/{k}": sum(v) / len(v) for k, v in losses.items()}
         metrics.update({"train/success_rate": success, "train/episodes": counters["episodes"]})
-        metrics["time/fps"] = frames / max(time.perf_counter() - t0, 1e-9)
+        now = time.perf_counter()  # frames/s over the whole batch, collection included (as the PPO recipe logs it)
+        metrics["time/fps"] = frames / max(now - t_batch, 1e-9)
+        t_batch = now
         logger.log(metrics, step=counters["frames"])
         bar.update(frames, episodes=len(rows), success_rate=None if math.isnan(success) else success)
         if counters["batches"] % cfg.collector.checkpoint_every == 0:
