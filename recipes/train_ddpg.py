@@ -27,7 +27,13 @@ from plume_rl.training.blocks import ddpg_networks, expert_data, exploration_mod
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
-from plume_rl.training.finals import BestByValidation, final_actors, save_and_evaluate, set_aside_finals
+from plume_rl.training.finals import (
+    BestByValidation,
+    WeightAverage,
+    final_actors,
+    save_and_evaluate,
+    set_aside_finals,
+)
 from plume_rl.training.replay import (
     TrajectoryIds,
     make_replay_buffer,
@@ -183,7 +189,11 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         device=cfg.device,
         overrides=cfg.env.overrides,
     )
+    # the actor's weight average (eval.average_decay): a candidate of its own at every validation
+    average = WeightAverage(actor, cfg.eval.average_decay) if cfg.eval.average_decay > 0 else None
     modules = {"keeper": keeper, "learner": learner, "explore": explore, **learner.optimizers()}
+    if average is not None:
+        modules["average"] = average
     generators = env.base_env.generators  # a scenario mixture has one per scenario
     buffers = {"online": rb}
     if resume:
@@ -239,6 +249,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         for g in learner.opt_critic.param_groups:
             g["lr"] = o.lr_critic
         learner.sync_targets()
+        if average is not None:
+            average.restart()  # the average starts from the clone, as RL does
         counters["pretrained"] = 1
         if validate_rounds:  # the clone is the best round, already a keep_best candidate
             counters["clone_success"] = keeper.best_success
@@ -295,6 +307,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
                 for k, v in learner.update(sample(counters["frames"]), update_actor=actor_too, bc_weight=w_bc).items():
                     losses.setdefault(k, []).append(v)
                 counters["updates"] += 1
+                if average is not None:
+                    average.update()
         collector.update_policy_weights_()  # new weights and noise scale to the workers' copies of the policy
         counters["batches"] += 1
         success = sum(recent) / len(recent) if recent else float("nan")
@@ -309,6 +323,9 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             checkpoint()
         if next_eval and counters["frames"] >= next_eval:
             logger.log({"eval/validation_success_rate": keeper(actor)}, step=counters["frames"])
+            if average is not None:
+                score = keeper(average.average, source="average")
+                logger.log({"eval/validation_success_rate_average": score}, step=counters["frames"])
             if expert is not None and cfg.recurrent:
                 refresh_expert()
             next_eval += cfg.eval.every_frames
@@ -331,6 +348,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         finalist_episodes=cfg.eval.finalist_episodes,
         finalist_seed=cfg.eval.finalist_seed,
     )
+    if average is not None:
+        finals["policy-average.pt"] = average.average
     meta = {"recipe": cfg.name, "seed": seed, "frames": counters["frames"], "episodes": counters["episodes"]}
     report = save_and_evaluate(
         run_dir,
@@ -343,6 +362,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         metadata={
             "policy.pt": {**meta, **selection},
             "policy-last.pt": {**meta, "selected": "last"},
+            "policy-average.pt": {**meta, "selected": "weight average", "average_decay": cfg.eval.average_decay},
         },
         scenario=cfg.scenario,
         episodes=cfg.eval.episodes,

@@ -186,6 +186,33 @@ def test_upflow_frame_bc_term_actor_delay_and_keep_best(tmp_path):
     assert torch.load(run_dir / "policy-last.pt", weights_only=False)["metadata"]["selected"] == "last"
 
 
+def test_the_weight_average_is_a_candidate_and_a_policy_file(tmp_path):
+    over = [*TINY, "replay.slice_len=8", "eval.every_frames=64", "eval.interim_episodes=8", "eval.keep_best=true"]
+    over += [
+        "eval.finalists=2",
+        "eval.finalist_episodes=6",
+        "eval.average_decay=0.5",
+        "collector.init_random_frames=64",
+    ]
+    run_dir, summary = train("lstm_ddpg", over, root=tmp_path)
+    _outputs_ok(run_dir)
+    actor_scores = _metric(run_dir, "eval/validation_success_rate")
+    average_scores = _metric(run_dir, "eval/validation_success_rate_average")
+    assert len(actor_scores) == len(average_scores) == 4
+    # the finalists are the two best of both series, each with where it came from
+    finalists = summary["training"]["finalists"]
+    assert sorted(f["validation"] for f in finalists) == sorted(actor_scores + average_scores)[-2:]
+    assert {f["source"] for f in finalists} <= {"actor", "average"}
+    average = torch.load(run_dir / "policy-average.pt", weights_only=False)
+    last = torch.load(run_dir / "policy-last.pt", weights_only=False)
+    assert average["metadata"]["selected"] == "weight average" and average["metadata"]["average_decay"] == 0.5
+    weights = [k for k in last["state_dict"] if k.endswith("weight")]
+    assert any(not torch.equal(average["state_dict"][k], last["state_dict"][k]) for k in weights)
+    # the average is in the checkpoint, so a resumed run goes on averaging from where it was
+    state = Checkpointer(run_dir).load_last()
+    assert "average" in state["modules"] and any(k.startswith("average.") for k in state["modules"]["average"])
+
+
 class _Killed(RuntimeError):
     pass
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 import plume_rl.training.finals
-from plume_rl.training.finals import BestByValidation, final_actors
+from plume_rl.training.finals import BestByValidation, WeightAverage, final_actors
 from plume_rl.training.recipe import load_recipe
 
 
@@ -61,9 +61,9 @@ def test_finalists_are_the_best_by_validation_and_the_second_scoring_chooses(sco
     rows = keeper.final_choice(episodes=1000, seed=2)
     # one row per finalist in order of arrival, scored on the other episodes; the best of those wins
     assert rows == [
-        {"validation": 0.99, "finalist": 0.981},
-        {"validation": 0.98, "finalist": 0.993},
-        {"validation": 0.97, "finalist": 0.984},
+        {"validation": 0.99, "finalist": 0.981, "source": "actor"},
+        {"validation": 0.98, "finalist": 0.993, "source": "actor"},
+        {"validation": 0.97, "finalist": 0.984, "source": "actor"},
     ]
     assert calls[-3:] == [(2.0, 2, 1000), (4.0, 2, 1000), (5.0, 2, 1000)]
     assert _tag(keeper.best) == 4.0 and keeper.best_success == 0.98
@@ -102,7 +102,10 @@ def test_final_actors_choose_policy_pt(scores):
     assert _tag(finals["policy.pt"]) == 2.0 and finals["policy-last.pt"] is last
     assert selection == {
         "selected": "best finalist",
-        "finalists": [{"validation": 0.99, "finalist": 0.97}, {"validation": 0.98, "finalist": 0.99}],
+        "finalists": [
+            {"validation": 0.99, "finalist": 0.97, "source": "actor"},
+            {"validation": 0.98, "finalist": 0.99, "source": "actor"},
+        ],
         "validation_success_rate": 0.98,
     }
     # one finalist: the best by validation, no second scoring
@@ -148,3 +151,60 @@ def test_finalists_without_keep_best_load_and_score_nothing():
     # the supervised recipe ships 4 finalists; turning keep_best off keeps it loadable (policy.pt: the last actor)
     cfg = load_recipe("lstm_ddpg_supervised", ["eval.keep_best=false"])
     assert cfg.eval.finalists == 4 and not cfg.eval.keep_best
+
+
+def test_kept_actors_remember_whether_they_were_the_actor_or_its_average(scores):
+    table, _ = scores
+    keeper = _keeper(2)
+    table.update({(1.0, 1): 0.9, (2.0, 1): 0.95, (1.0, 2): 0.9, (2.0, 2): 0.96})
+    keeper(_actor(1.0))
+    keeper(_actor(2.0), source="average")
+    rows = keeper.final_choice(episodes=1000, seed=2)
+    assert [r["source"] for r in rows] == ["actor", "average"] and _tag(keeper.best) == 2.0
+    with pytest.raises(ValueError, match="source must be one of"):
+        keeper(_actor(3.0), source="target")
+    # a checkpoint from before the sources were kept: every kept actor was the actor
+    state = {k: v for k, v in keeper.state_dict().items() if k != "sources"}
+    restored = _keeper(2)
+    restored.load_state_dict(state)
+    assert restored.sources.tolist() == [0, 0] and _tag(restored.best) == 2.0
+
+
+def test_the_weight_average_is_an_exponential_moving_average_of_the_weights():
+    torch.manual_seed(0)
+    net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.LayerNorm(4))
+    net[1].register_buffer("count", torch.zeros(()))
+    average = WeightAverage(net, 0.9)
+    expected = [p.detach().clone() for p in net.parameters()]
+    for _ in range(5):
+        with torch.no_grad():
+            for p in net.parameters():
+                p.add_(torch.randn_like(p))
+            net[1].count += 1
+        average.update()
+        expected = [0.9 * e + 0.1 * p.detach() for e, p in zip(expected, net.parameters(), strict=True)]
+    for a, e in zip(average.average.parameters(), expected, strict=True):
+        torch.testing.assert_close(a, e)
+        assert not a.requires_grad
+    assert float(average.average[1].count) == 5.0  # buffers are copied, not averaged
+    assert not list(average.parameters(recurse=False)) and "average.0.weight" in average.state_dict()
+    assert not any(k.startswith("_net") for k in average.state_dict())  # the trained net is not part of it
+    average.restart()
+    for a, p in zip(average.average.parameters(), net.parameters(), strict=True):
+        assert torch.equal(a, p)
+    for bad in (0.0, 1.0, -0.5):
+        with pytest.raises(ValueError, match="decay"):
+            WeightAverage(net, bad)
+
+
+@pytest.mark.parametrize(
+    ("recipe", "overrides", "message"),
+    [
+        ("lstm_ddpg", ["eval.average_decay=1.0"], "average_decay"),
+        ("lstm_ddpg", ["eval.average_decay=-0.1"], "average_decay"),
+        ("ppo", ["eval.average_decay=0.99"], "not used by algorithm 'ppo'"),
+    ],
+)
+def test_the_weight_average_settings_are_checked_at_load(recipe, overrides, message):
+    with pytest.raises(ValueError, match=message):
+        load_recipe(recipe, overrides)

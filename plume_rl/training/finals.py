@@ -20,6 +20,7 @@ from plume_rl.transforms import stack_kwargs
 
 __all__ = [
     "BestByValidation",
+    "WeightAverage",
     "final_actors",
     "save_and_evaluate",
     "set_aside_finals",
@@ -76,11 +77,20 @@ class BestByValidation(torch.nn.Module):
         self.register_buffer("scores", torch.full((finalists,), -1.0, dtype=torch.float64, device="cpu"))
         self.register_buffer("order", torch.full((finalists,), -1, dtype=torch.int64, device="cpu"))  # -1: empty
         self.register_buffer("chosen", torch.tensor(-1, device="cpu"))  # set by final_choice
+        self.register_buffer("sources", torch.zeros((finalists,), dtype=torch.int64, device="cpu"))  # SOURCES
         self._validation = validation
         self._register_load_state_dict_pre_hook(self._from_single_best)
 
+    #: What a kept actor is: the trained actor itself, or its :class:`WeightAverage`.
+    SOURCES: tuple[str, ...] = ("actor", "average")
+
     def _from_single_best(self, state: dict, prefix: str, *_: Any) -> None:
-        """Reads a checkpoint of the keeper before finalists (``best.*``, ``score``) into slot 0 (``--resume``)."""
+        """Reads older keeper checkpoints (``--resume``): before finalists, and before :attr:`sources`.
+
+        Before finalists the state was the best actor (``best.*``) and its ``score``: they go into slot 0. Before
+        :attr:`sources`, every kept actor was the trained actor.
+        """
+        state.setdefault(f"{prefix}sources", torch.zeros_like(self.sources))
         if f"{prefix}score" not in state:
             return
         score = float(state.pop(f"{prefix}score"))
@@ -117,8 +127,14 @@ class BestByValidation(torch.nn.Module):
         score = round(float(self.scores[self._best_index()]), 6)
         return score if score >= 0 else None
 
-    def forward(self, actor: torch.nn.Module) -> float:
-        """The success rate of ``actor`` on the validation episodes; keeps ``actor`` if it is among the best."""
+    def forward(self, actor: torch.nn.Module, source: str = "actor") -> float:
+        """The success rate of ``actor`` on the validation episodes; keeps ``actor`` if it is among the best.
+
+        ``source`` (one of :attr:`SOURCES`) is recorded with a kept actor and reported by :meth:`final_choice`.
+        """
+        if source not in self.SOURCES:
+            raise ValueError(f"source must be one of {self.SOURCES}, got {source!r}")
+        kind = self.SOURCES.index(source)
         success = validation_success(actor, **self._validation)
         keys = self._ranking()
         slot = min(range(len(keys)), key=keys.__getitem__)  # an empty slot, else the worst (ties: the earliest)
@@ -126,6 +142,7 @@ class BestByValidation(torch.nn.Module):
             self.kept[slot].load_state_dict(actor.state_dict())
             self.scores[slot] = success
             self.order[slot] = int(self.order.max()) + 1
+            self.sources[slot] = kind
             self.chosen.fill_(-1)
         return success
 
@@ -139,17 +156,59 @@ class BestByValidation(torch.nn.Module):
                 :func:`validation_success` takes it.
 
         Returns:
-            One row per kept actor, in order of arrival: ``validation`` and ``finalist`` success rates.
+            One row per kept actor, in order of arrival: ``validation`` and ``finalist`` success rates, ``source``.
         """
         filled = sorted((int(o), i) for i, o in enumerate(self.order) if int(o) >= 0)
         rows, keys = [], {}
         for _, i in filled:
             second = validation_success(self.kept[i], **{**self._validation, **episodes})
-            rows.append({"validation": round(float(self.scores[i]), 6), "finalist": second})
+            rows.append(
+                {
+                    "validation": round(float(self.scores[i]), 6),
+                    "finalist": second,
+                    "source": self.SOURCES[int(self.sources[i])],
+                }
+            )
             keys[i] = (second, float(self.scores[i]), int(self.order[i]))
         if keys:
             self.chosen.fill_(max(keys, key=keys.__getitem__))
         return rows
+
+
+class WeightAverage(torch.nn.Module):
+    """An exponential moving average of a network's weights: a candidate policy of its own (``eval.average_decay``).
+
+    ``θ̄ ← d · θ̄ + (1 − d) · θ`` after every update, over ``1 / (1 − d)`` updates. Averaged weights along a training
+    run can be better and steadier than the last ones (stochastic weight averaging; Nikishin et al. 2018 found
+    averaging steadied DDPG and A2C); the recipes score the average beside the trained actor at every validation,
+    as a keeper candidate. It is a module: the average goes into the checkpoint.
+
+    Args:
+        net: The network being trained (its weights are read, never changed).
+        decay: ``d``, in ``(0, 1)``.
+    """
+
+    def __init__(self, net: torch.nn.Module, decay: float) -> None:
+        super().__init__()
+        if not 0 < decay < 1:
+            raise ValueError(f"decay must lie in (0, 1), got {decay}")
+        self.decay = float(decay)
+        self.average = copy.deepcopy(net).requires_grad_(False)
+        self._net = [net]  # not a submodule: neither its parameters nor its state belong to the average
+        self._pairs = list(zip(self.average.parameters(), net.parameters(), strict=True))
+
+    @torch.no_grad()
+    def restart(self) -> None:
+        """Sets the average to the network's current weights (e.g. the cloned actor, when RL starts)."""
+        self.average.load_state_dict(self._net[0].state_dict())
+
+    @torch.no_grad()
+    def update(self) -> None:
+        """One step of the average towards the network's current weights (buffers are copied)."""
+        averaged, current = zip(*self._pairs, strict=True)
+        torch._foreach_lerp_(list(averaged), list(current), 1.0 - self.decay)
+        for mine, theirs in zip(self.average.buffers(), self._net[0].buffers(), strict=True):
+            mine.copy_(theirs)
 
 
 def final_actors(

@@ -145,6 +145,7 @@ _DDPG_ONLY = (
     "pretrain.dagger_rounds",
     "pretrain.dagger_frames",
     "pretrain.dagger_bc_steps",
+    "eval.average_decay",
 )
 _LSTM_ONLY = ("model.lstm_hidden", "model.actor_layers", "model.critic_layers")
 

@@ -395,6 +395,10 @@ class EvalConfig:
             keeps just the best. Without ``keep_best`` no finalist is scored: ``policy.pt`` is the last actor.
         finalist_episodes: Episodes of that second scoring.
         finalist_seed: Its evaluation seed: episodes disjoint from the test and from the first validation.
+        average_decay: DDPG recipes: ``d > 0`` keeps an exponential moving average of the actor's weights over the
+            RL updates (:class:`~plume_rl.training.finals.WeightAverage`, ``1 / (1 − d)`` updates), scores it beside
+            the actor at every intermediate evaluation (a ``keep_best`` candidate too) and saves it as
+            ``policy-average.pt``; 0: none.
     """
 
     episodes: int = 1000
@@ -407,9 +411,11 @@ class EvalConfig:
     finalists: int = 1
     finalist_episodes: int = 1000
     finalist_seed: int = 2
+    average_decay: float = 0.0
 
     def __post_init__(self) -> None:
         check("episodes", self.episodes, gt=0)
+        check("average_decay", self.average_decay, ge=0, lt=1)
         check("every_frames", self.every_frames, ge=0)
         check("interim_episodes", self.interim_episodes, gt=0)
         check("num_envs", self.num_envs, gt=0)
