@@ -179,9 +179,9 @@ class WeightAverage(torch.nn.Module):
     """An exponential moving average of a network's weights: a candidate policy of its own (``eval.average_decay``).
 
     ``θ̄ ← d · θ̄ + (1 − d) · θ`` after every update, over ``1 / (1 − d)`` updates. Averaged weights along a training
-    run can be better and steadier than the last ones (stochastic weight averaging; Nikishin et al. 2018 found
-    averaging steadied DDPG and A2C); the recipes score the average beside the trained actor at every validation,
-    as a keeper candidate. It is a module: the average goes into the checkpoint.
+    run can be better and steadier than the last ones (stochastic weight averaging, which Nikishin et al. 2018 applied
+    to A2C and DDPG); the recipes score the average beside the trained actor at every validation, as a keeper
+    candidate. It is a module: the average goes into the checkpoint.
 
     Args:
         net: The network being trained (its weights are read, never changed).
