@@ -8,7 +8,8 @@
 # - env.extra_features: [detection_offset], as in the ddpg recipe;
 # - slices of 8 steps (32 per batch), 256 updates per 1,024 frames, learning rates 10x the paper's (1e-4 / 1e-3),
 #   4,096 random frames first, 200k frames; the final policy is the best of 4 finalists;
-# - eval.average_decay: the actor's weight average is a candidate beside it (it won no seed's selection so far).
+# - eval.average_decay: the actor's weight average is a candidate beside it (chosen in the two-thread run: 98.9 %,
+#   where the same training chose among actors only for 97.8 %; chosen in none of the one-thread runs).
 name: lstm_ddpg
 algorithm: lstm_ddpg
 description: "LSTM-based DPG (Algorithm 2) from scratch, on the observation and an 8-step window"
