@@ -195,7 +195,9 @@ class WeightAverage(torch.nn.Module):
         self.decay = float(decay)
         self.average = copy.deepcopy(net).requires_grad_(False)
         self._net = [net]  # not a submodule: neither its parameters nor its state belong to the average
-        self._pairs = list(zip(self.average.parameters(), net.parameters(), strict=True))
+        # walked once: every update lerps these lists and copies these buffers
+        self._averaged, self._current = list(self.average.parameters()), list(net.parameters())
+        self._buffer_pairs = list(zip(self.average.buffers(), net.buffers(), strict=True))
 
     @torch.no_grad()
     def restart(self) -> None:
@@ -205,9 +207,8 @@ class WeightAverage(torch.nn.Module):
     @torch.no_grad()
     def update(self) -> None:
         """One step of the average towards the network's current weights (buffers are copied)."""
-        averaged, current = zip(*self._pairs, strict=True)
-        torch._foreach_lerp_(list(averaged), list(current), 1.0 - self.decay)
-        for mine, theirs in zip(self.average.buffers(), self._net[0].buffers(), strict=True):
+        torch._foreach_lerp_(self._averaged, self._current, 1.0 - self.decay)
+        for mine, theirs in self._buffer_pairs:
             mine.copy_(theirs)
 
 
