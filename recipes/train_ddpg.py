@@ -276,6 +276,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
             frames_per_batch=cfg.collector.frames_per_batch,
             total_frames=remaining,
             init_random_frames=max(0, cfg.collector.init_random_frames - counters["frames"]),
+            overlap=cfg.collector.overlap,
         )
 
     # ---- Training loop: collect, store, update, log, checkpoint; stop on the frame budget (time: a safety cap)

@@ -16,7 +16,7 @@ from plume_rl.config import ConfigError
 from plume_rl.demos import TRAJ_KEY
 from plume_rl.modules import make_primers
 from plume_rl.training.blocks import ddpg_networks, exploration_module, training_env
-from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
+from plume_rl.training.collection import OverlappedCollector, WorkerEnv, make_collector, merged_batches
 from plume_rl.training.recipe import load_recipe
 from plume_rl.training.runner import train
 
@@ -65,6 +65,7 @@ def test_merged_batches_keep_worker_trajectories_apart():
         (dict(workers=0), "workers must be an integer >= 1"),
         (dict(workers=3), "must be a multiple of the workers"),
         (dict(workers=2, worker_env=None), "need a worker_env"),
+        (dict(overlap=True, backend="ray"), "overlap needs the local backend"),
     ],
 )
 def test_make_collector_rejects_bad_settings(kwargs, message):
@@ -85,6 +86,20 @@ def test_make_collector_rejects_bad_settings(kwargs, message):
 def test_bad_collector_settings_fail_at_load(override, message):
     with pytest.raises(ConfigError, match=message):
         load_recipe("lstm_ddpg", [override])
+
+
+@pytest.mark.parametrize(
+    "recipe, overrides, message",
+    [
+        ("lstm_ddpg", ["collector.overlap=true", "collector.backend=ray"], "overlap: true needs backend: local"),
+        ("ppo", ["collector.overlap=true"], "collector.overlap.*not used by algorithm 'ppo'"),
+        ("lstm_ppo", ["collector.overlap=true"], "collector.overlap.*not used by algorithm 'lstm_ppo'"),
+        ("lstm_ddpg", ["collector.overlap=3"], "overlap"),
+    ],
+)
+def test_bad_overlap_settings_fail_at_load(recipe, overrides, message):
+    with pytest.raises(ConfigError, match=message):
+        load_recipe(recipe, overrides)
 
 
 def _weights_reach_the_workers(backend):
@@ -122,6 +137,38 @@ def test_multisync_workers_get_the_new_weights_and_noise():
     _weights_reach_the_workers("local")
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_overlapped_collection_lags_the_weights_by_exactly_one_batch(workers):
+    """Batch k + 1 is collected while the caller trains on batch k: it runs the weights of batch k's arrival."""
+    env, actor, explore, policy, worker_env = _setup()
+    gen = torch.Generator().manual_seed(0)
+    collector = make_collector(
+        env, policy, worker_env=worker_env, workers=workers, generator=gen,
+        frames_per_batch=32 * workers, total_frames=96 * workers, overlap=True,
+    )  # fmt: skip
+    assert isinstance(collector, OverlappedCollector)
+    try:
+        batches = []
+        for i, data in enumerate(merged_batches(collector)):
+            batches.append(data)
+            if i == 0:  # the "updates" on the first batch: a zero actor and no exploration noise
+                with torch.no_grad():
+                    for p in actor.parameters():
+                        p.zero_()
+                explore.step(1000)
+                explore.eps.zero_()
+                collector.update_policy_weights_()  # what the recipe calls; the weights leave with the next batch
+    finally:
+        collector.shutdown()
+    assert [b.shape for b in batches] == [(4 * workers, 8)] * 3
+    first, second, third = batches
+    assert first["action"].abs().max() > 0
+    assert second["action"].abs().max() > 0  # collected during the first batch's updates, with the old weights
+    assert third["action"].abs().max() == 0  # the first batch's updates reach the third batch
+    ids = torch.cat([b["collector", "traj_ids"] for b in batches], 1)
+    assert (ids >= 0).all()
+
+
 def test_ray_workers_get_the_new_weights_and_noise(monkeypatch):
     pytest.importorskip("ray", reason="the scale-out extra (pip install -e '.[scale]') is not installed")
     monkeypatch.setenv("RAY_worker_niceness", "0")  # the actors at normal priority beside the test
@@ -145,7 +192,10 @@ TINY = [
 ]
 
 
-def test_supervised_recipe_with_two_collector_processes(tmp_path, monkeypatch):
+@pytest.mark.parametrize(
+    "mode, workers", [(["collector.workers=2"], 2), (["collector.overlap=true"], 1)], ids=["two-workers", "overlap"]
+)
+def test_supervised_recipe_with_collector_processes(tmp_path, monkeypatch, mode, workers):
     stored = []  # what went into the online replay buffer
 
     import plume_rl.training.replay
@@ -158,17 +208,17 @@ def test_supervised_recipe_with_two_collector_processes(tmp_path, monkeypatch):
         return rb
 
     monkeypatch.setattr(plume_rl.training.replay, "make_replay_buffer", recording)
-    over = [*TINY, "collector.workers=2", "pretrain.episodes=8", "pretrain.bc_steps=20", "pretrain.critic_steps=5"]
+    over = [*TINY, *mode, "pretrain.episodes=8", "pretrain.bc_steps=20", "pretrain.critic_steps=5"]
     over += ["pretrain.num_envs=4", "pretrain.only_successful=false", "pretrain.dagger_rounds=1"]
     over += ["pretrain.dagger_frames=64", "pretrain.dagger_bc_steps=5", "eval.interim_episodes=8"]
     run_dir, summary = train("lstm_ddpg_supervised", over, root=tmp_path)
     assert summary["training"]["frames"] == 256 and (run_dir / "policy.pt").exists()
     online = stored[0][:]
-    assert len(online) == 64 + 256  # the DAgger round, then the RL frames of the two workers
+    assert len(online) == 64 + 256  # the DAgger round, then the RL frames of the workers
     rl = online[64:]
-    # every RL step was labelled by the expert in its worker's policy copy, and 2 x 4 rows were stepped
+    # every RL step was labelled by the expert in its worker's policy copy, and workers x 4 rows were stepped
     assert torch.isfinite(rl["expert_action"]).all()
-    assert len(rl[TRAJ_KEY].unique()) >= 8
+    assert len(rl[TRAJ_KEY].unique()) >= 4 * workers
 
 
 def test_lstm_ppo_recipe_on_two_ray_actors(tmp_path, monkeypatch):
@@ -183,9 +233,11 @@ def test_lstm_ppo_recipe_on_two_ray_actors(tmp_path, monkeypatch):
     assert len(rows) >= 8  # 2 actors x 4 vehicles x 32 steps: every 30-step episode ended at least once
 
 
-def test_a_run_with_two_collector_processes_is_reproducible(tmp_path):
-    # each worker's process is seeded (its exploration noise too): the same seed gives the same policy
-    over = [*TINY, "collector.workers=2", "collector.init_random_frames=0"]  # the actor acts and learns from the start
+@pytest.mark.parametrize("mode", [["collector.workers=2"], ["collector.overlap=true"]], ids=["two-workers", "overlap"])
+def test_a_run_with_collector_processes_is_reproducible(tmp_path, mode):
+    # each worker's process is seeded (its exploration noise too): the same seed gives the same policy; overlapped,
+    # the policy lag is one batch however the processes are scheduled
+    over = [*TINY, *mode, "collector.init_random_frames=0"]  # the actor acts and learns from the start
     states = []
     for name in ("a", "b"):
         run_dir, _ = train("lstm_ddpg", over, root=tmp_path / name)

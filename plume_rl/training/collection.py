@@ -8,6 +8,9 @@
 * ``backend: ray``: :class:`~torchrl.collectors.distributed.RayCollector` runs N Ray actors (one CPU each) on the
   Ray cluster the process is connected to, or on one it starts (``RAY_ADDRESS`` picks a cluster, as for
   ``ray.init``; a local instance declares at least N CPUs, so that N actors start on fewer cores).
+* ``overlap: true`` (``backend: local``): :class:`OverlappedCollector` over a ``MultiSyncCollector`` of N (≥ 1)
+  processes: the workers collect batch ``k + 1`` while the learner trains on batch ``k``, with the weights the
+  learner had when batch ``k`` arrived (a policy lag of exactly one batch, whatever the machine's load).
 
 Every worker's policy is a copy of the training policy; :meth:`update_policy_weights_` after the updates sends the
 new weights and buffers to the workers: the networks and the exploration module's annealed noise scale alike.
@@ -21,14 +24,16 @@ yields, with trajectory ids that stay distinct across workers (Ray's actors coun
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import sys
 from collections.abc import Iterator, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import BaseCollector, Collector, MultiSyncCollector
 from torchrl.envs import EnvBase, Transform
 
@@ -37,7 +42,7 @@ from plume_rl.modules import make_primers
 from plume_rl.training.blocks import seed_everything, training_env
 from plume_rl.training.sections import COLLECTOR_BACKENDS
 
-__all__ = ["WorkerEnv", "make_collector", "merged_batches"]
+__all__ = ["OverlappedCollector", "WorkerEnv", "make_collector", "merged_batches"]
 
 _TRAJ = ("collector", "traj_ids")
 
@@ -113,7 +118,8 @@ def make_collector(
     frames_per_batch: int,
     total_frames: int,
     init_random_frames: int = 0,
-) -> BaseCollector:
+    overlap: bool = False,
+) -> BaseCollector | OverlappedCollector:
     """The recipe's collector: ``env`` in this process, or ``workers`` processes / Ray actors of ``worker_env``.
 
     Args:
@@ -126,18 +132,23 @@ def make_collector(
         frames_per_batch: Frames per batch over all workers (a multiple of ``workers``).
         total_frames: Frames to collect (-1: until the caller stops).
         init_random_frames: Frames with random actions first (over all workers).
+        overlap: Collect the next batch in worker processes while the caller trains on this one
+            (:class:`OverlappedCollector`; ``backend: local`` only, even with one worker).
 
     Returns:
-        A TorchRL collector; iterate it through :func:`merged_batches`.
+        A TorchRL collector, or an :class:`OverlappedCollector` around one; iterate it through
+        :func:`merged_batches`.
 
     Raises:
-        ValueError: On an unknown backend, ``workers < 1``, a ``frames_per_batch`` the workers cannot share, or
-            workers without a ``worker_env``.
+        ValueError: On an unknown backend, ``workers < 1``, a ``frames_per_batch`` the workers cannot share,
+            workers without a ``worker_env``, or ``overlap`` with the Ray backend.
     """
     if backend not in COLLECTOR_BACKENDS:
         raise ValueError(f"collector backend must be one of {COLLECTOR_BACKENDS}, got {backend!r}")
     check("collector workers", workers, ge=1, integer=True)
-    if workers == 1 and backend == "local":
+    if overlap and backend != "local":
+        raise ValueError(f"collector overlap needs the local backend, got backend {backend!r}")
+    if workers == 1 and backend == "local" and not overlap:
         return Collector(
             env,
             policy,
@@ -152,15 +163,18 @@ def make_collector(
     seeds = torch.randint(0, 2**40, (workers,), generator=generator).tolist()
     fns = [dataclasses.replace(worker_env, seed=int(s)) for s in seeds]  # below 2**40: training seeds
     if backend == "local":
-        return MultiSyncCollector(
+        # each worker runs on one thread; the learner keeps its threads, or with overlap the cores the workers leave
+        threads = max(1, min(torch.get_num_threads(), (os.cpu_count() or 1) - workers)) if overlap else None
+        collector = MultiSyncCollector(
             fns,
-            policy,
+            copy.deepcopy(policy) if overlap else policy,  # overlap: the workers' weights are not the learner's
             frames_per_batch=frames_per_batch,
             total_frames=total_frames,
             init_random_frames=init_random_frames // workers,  # each worker counts its own
-            num_threads=torch.get_num_threads(),  # the learner keeps its threads; each worker runs on one
+            num_threads=threads or torch.get_num_threads(),
             cat_results="stack",
         )
+        return OverlappedCollector(collector, policy) if overlap else collector
     import ray
     from torchrl.collectors.distributed import RayCollector
 
@@ -181,6 +195,54 @@ def make_collector(
     )
     collector.update_policy_weights_()  # connects the weight sync before the first batch
     return collector
+
+
+class OverlappedCollector:
+    """A synchronous multi-process collector that collects the next batch while the caller trains on this one.
+
+    Iterating it yields ``collector``'s batches. When batch ``k`` arrives it sends the policy's weights as they are
+    then (the updates after batch ``k - 1``) to the workers and starts batch ``k + 1`` on a helper thread, which
+    only waits for the workers' pipes; the caller's updates on batch ``k`` run meanwhile. So batch ``k + 1`` is always
+    collected with the weights from one batch earlier than a plain collector would use: a fixed policy lag of one
+    batch (the ``k``-th batch's updates reach batch ``k + 2``), the same on a busy machine as on a quiet one, where
+    torchrl's asynchronous collectors lag by however far the workers ran ahead. The policy runs in the workers'
+    processes only, so the process-wide modes the learner sets (``set_recurrent_mode``, exploration types) never
+    reach it.
+
+    The workers' policy is a copy whose weights (in shared memory, as torchrl keeps them) are written only at that
+    point: a collector built on the learner's own policy would share its parameters with the workers, and they would
+    see every update as it happens. :meth:`update_policy_weights_` does nothing: the iterator sends the weights where
+    the workers wait for them, so the caller's call after its updates (as with a plain collector) cannot race them.
+
+    Args:
+        collector: A :class:`~torchrl.collectors.MultiSyncCollector` (its workers wait between batches) built on a
+            copy of ``policy``.
+        policy: The learner's policy, whose weights and buffers the workers get.
+    """
+
+    def __init__(self, collector: MultiSyncCollector, policy: torch.nn.Module) -> None:
+        self.collector, self.policy = collector, policy
+        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="plume-rl-collector")
+
+    def _send_weights(self) -> None:
+        self.collector.update_policy_weights_(weights=TensorDict.from_module(self.policy))
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        batches = iter(self.collector)
+        self._send_weights()
+        pending = self._thread.submit(next, batches, None)
+        while (data := pending.result()) is not None:
+            self._send_weights()  # the workers are idle: the weights of this moment
+            pending = self._thread.submit(next, batches, None)
+            yield data
+
+    def update_policy_weights_(self) -> None:
+        """Nothing: the weights go to the workers as the next batch starts (see the class docstring)."""
+
+    def shutdown(self) -> None:
+        """Shuts the workers and the helper thread down."""
+        self.collector.shutdown()
+        self._thread.shutdown(wait=False, cancel_futures=True)
 
 
 class _RayWorker(Collector):

@@ -92,7 +92,7 @@ class RecipeConfig:
                 "the demonstrations are collected in the training env"
             )
         batch, n = self.collector.frames_per_batch, self.collector.workers
-        if (n > 1 or self.collector.backend == "ray") and batch % (n * self.env.num_envs):
+        if (n > 1 or self.collector.backend == "ray" or self.collector.overlap) and batch % (n * self.env.num_envs):
             raise ValueError(
                 f"collector.frames_per_batch ({batch}) must be a multiple of collector.workers ({n}) times "
                 f"env.num_envs ({self.env.num_envs}): every worker steps a batched env of env.num_envs vehicles"
@@ -131,6 +131,7 @@ _DDPG_ONLY = (
     "optim.policy_noise",
     "optim.noise_clip",
     "collector.init_random_frames",
+    "collector.overlap",  # PPO learns on-policy: a batch collected with older weights would not be
     "replay",
     "exploration",
     "model.critic_hidden",

@@ -239,6 +239,9 @@ class CollectorConfig:
             (:mod:`plume_rl.training.collection`).
         backend: ``local`` (TorchRL's ``Collector`` / ``MultiSyncCollector``) or ``ray`` (``RayCollector``, one
             CPU per actor; needs the ``scale`` extra).
+        overlap: DDPG recipes, ``backend: local``: the ``workers`` processes (one or more) collect the next batch
+            while the learner trains on this one, with the weights from one batch earlier (a fixed lag of one
+            batch; :class:`~plume_rl.training.collection.OverlappedCollector`).
     """
 
     frames_per_batch: int = 1024
@@ -248,6 +251,7 @@ class CollectorConfig:
     checkpoint_every: int = 10
     workers: int = 1
     backend: str = "local"
+    overlap: bool = False
 
     def __post_init__(self) -> None:
         check("frames_per_batch", self.frames_per_batch, gt=0)
@@ -257,6 +261,8 @@ class CollectorConfig:
         check("checkpoint_every", self.checkpoint_every, gt=0)
         check("workers", self.workers, gt=0)
         check("backend", self.backend, one_of=COLLECTOR_BACKENDS)
+        if self.overlap and self.backend != "local":
+            raise ValueError(f"overlap: true needs backend: local (got backend: {self.backend!r})")
         if self.backend == "ray" and importlib.util.find_spec("ray") is None:
             raise ValueError("backend 'ray' needs ray: pip install 'plume-rl[scale]'")
 
