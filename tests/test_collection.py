@@ -4,6 +4,7 @@ Each worker steps an env of its own built by ``WorkerEnv``; the policy's weights
 reach the workers through ``update_policy_weights_``; ``merged_batches`` keeps trajectory ids distinct.
 """
 
+import os
 import pickle
 
 import pytest
@@ -141,12 +142,13 @@ def test_multisync_workers_get_the_new_weights_and_noise():
 def test_overlapped_collection_lags_the_weights_by_exactly_one_batch(workers):
     """Batch k + 1 is collected while the caller trains on batch k: it runs the weights of batch k's arrival."""
     env, actor, explore, policy, worker_env = _setup()
-    gen = torch.Generator().manual_seed(0)
+    gen, threads = torch.Generator().manual_seed(0), torch.get_num_threads()
     collector = make_collector(
         env, policy, worker_env=worker_env, workers=workers, generator=gen,
         frames_per_batch=32 * workers, total_frames=96 * workers, overlap=True,
     )  # fmt: skip
     assert isinstance(collector, OverlappedCollector)
+    assert torch.get_num_threads() == max(1, min(threads, (os.cpu_count() or 1) - workers))  # the cores left
     try:
         batches = []
         for i, data in enumerate(merged_batches(collector)):
@@ -160,6 +162,7 @@ def test_overlapped_collection_lags_the_weights_by_exactly_one_batch(workers):
                 collector.update_policy_weights_()  # what the recipe calls; the weights leave with the next batch
     finally:
         collector.shutdown()
+    assert torch.get_num_threads() == threads  # given back
     assert [b.shape for b in batches] == [(4 * workers, 8)] * 3
     first, second, third = batches
     assert first["action"].abs().max() > 0

@@ -164,17 +164,18 @@ def make_collector(
     fns = [dataclasses.replace(worker_env, seed=int(s)) for s in seeds]  # below 2**40: training seeds
     if backend == "local":
         # each worker runs on one thread; the learner keeps its threads, or with overlap the cores the workers leave
-        threads = max(1, min(torch.get_num_threads(), (os.cpu_count() or 1) - workers)) if overlap else None
+        learner_threads = torch.get_num_threads()
+        threads = max(1, min(learner_threads, (os.cpu_count() or 1) - workers)) if overlap else learner_threads
         collector = MultiSyncCollector(
             fns,
             copy.deepcopy(policy) if overlap else policy,  # overlap: the workers' weights are not the learner's
             frames_per_batch=frames_per_batch,
             total_frames=total_frames,
             init_random_frames=init_random_frames // workers,  # each worker counts its own
-            num_threads=threads or torch.get_num_threads(),
+            num_threads=threads,
             cat_results="stack",
         )
-        return OverlappedCollector(collector, policy) if overlap else collector
+        return OverlappedCollector(collector, policy, threads_after=learner_threads) if overlap else collector
     import ray
     from torchrl.collectors.distributed import RayCollector
 
@@ -218,10 +219,12 @@ class OverlappedCollector:
         collector: A :class:`~torchrl.collectors.MultiSyncCollector` (its workers wait between batches) built on a
             copy of ``policy``.
         policy: The learner's policy, whose weights and buffers the workers get.
+        threads_after: Torch threads of this process after :meth:`shutdown` (the learner runs on the cores the
+            workers leave while they collect; what follows, e.g. the final evaluations, gets its threads back).
     """
 
-    def __init__(self, collector: MultiSyncCollector, policy: torch.nn.Module) -> None:
-        self.collector, self.policy = collector, policy
+    def __init__(self, collector: MultiSyncCollector, policy: torch.nn.Module, *, threads_after: int) -> None:
+        self.collector, self.policy, self.threads_after = collector, policy, int(threads_after)
         self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="plume-rl-collector")
 
     def _send_weights(self) -> None:
@@ -240,9 +243,10 @@ class OverlappedCollector:
         """Nothing: the weights go to the workers as the next batch starts (see the class docstring)."""
 
     def shutdown(self) -> None:
-        """Shuts the workers and the helper thread down."""
+        """Shuts the workers and the helper thread down, and gives this process its threads back."""
         self.collector.shutdown()
         self._thread.shutdown(wait=False, cancel_futures=True)
+        torch.set_num_threads(self.threads_after)
 
 
 class _RayWorker(Collector):
