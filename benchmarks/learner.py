@@ -5,6 +5,7 @@
     python benchmarks/learner.py --train-frames 20000              # + a short training run per recipe (frames/s),
                                                                    #   and the reference loop beside it
     python benchmarks/learner.py --recipes lstm_ddpg --set "model.hidden=[128, 128]"   # a variant, by overrides
+    python benchmarks/learner.py --recipes lstm_ddpg_supervised --train-frames 30720 --set collector.overlap=false
 
 For each recipe it builds the recipe's env, networks, exploration and learner with the same blocks the recipe script
 uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with the exploring policy, and prints:
@@ -17,7 +18,8 @@ uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with
   code ran them (until the fifteenth session the project's, whose sequences now skip ``LSTMModule``'s packing);
 * **collect**: frames/s of the recipe's collector (env + transforms + actor + exploration);
 * **train** (with ``--train-frames``): frames/s of the training loop of ``plume-rl train`` (collection, storage and
-  ``optim.updates_per_batch`` updates per batch), read from the run's summary; no pretraining. For a supervised
+  ``optim.updates_per_batch`` updates per batch, overlapped if the recipe sets ``collector.overlap``), read from the
+  run's summary; no pretraining. For a supervised
   recipe a second run gives the loop as the recipe runs it after a token pretraining: expert share in every batch,
   the BC term, and (with DAgger rounds) the expert labelling every step. Neither counts validation evaluations or
   checkpoints of the replay buffer, which the recipe's own frames/s (its summary) includes;
