@@ -5,7 +5,7 @@
     python benchmarks/learner.py --train-frames 20000              # + a short training run per recipe (frames/s),
                                                                    #   and the reference loop beside it
     python benchmarks/learner.py --recipes lstm_ddpg --set "model.hidden=[128, 128]"   # a variant, by overrides
-    python benchmarks/learner.py --recipes lstm_ddpg_supervised --train-frames 30720 --set collector.overlap=false
+    python benchmarks/learner.py --recipes lstm_ddpg_supervised --train-frames 30720 --set collector.overlap=true
 
 For each recipe it builds the recipe's env, networks, exploration and learner with the same blocks the recipe script
 uses (:mod:`plume_rl.training.blocks`), fills a replay buffer by collecting with the exploring policy, and prints:

@@ -131,7 +131,7 @@ _DDPG_ONLY = (
     "optim.policy_noise",
     "optim.noise_clip",
     "collector.init_random_frames",
-    "collector.overlap",  # PPO learns on-policy: a batch collected with older weights would not be
+    "collector.overlap",  # PPO learns on-policy: an overlapped batch would come from older weights
     "replay",
     "exploration",
     "model.critic_hidden",
