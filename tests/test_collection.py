@@ -196,7 +196,13 @@ TINY = [
 
 
 @pytest.mark.parametrize(
-    "mode, workers", [(["collector.workers=2"], 2), (["collector.overlap=true"], 1)], ids=["two-workers", "overlap"]
+    "mode, workers",
+    [
+        pytest.param(["collector.workers=2"], 2, id="two-workers"),
+        # the same worker machinery as two-workers (the labeller in the worker's copy); the overlap's own tests are
+        # the lag and the reproducible run: this one (~80 s) is in the slow tier
+        pytest.param(["collector.overlap=true"], 1, id="overlap", marks=pytest.mark.slow),
+    ],
 )
 def test_supervised_recipe_with_collector_processes(tmp_path, monkeypatch, mode, workers):
     stored = []  # what went into the online replay buffer
