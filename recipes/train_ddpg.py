@@ -82,6 +82,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         annealing_frames=x.annealing_frames,
         calm_after=x.calm_after,
         correlation_steps=x.correlation_steps,
+        eps_init=x.eps_init,
+        eps_end=x.eps_end,
     )
     # the critic's trunk runs during collection too, so that its state is stored with the data; with DAgger rounds
     # the expert runs beside the actor and labels every step with its own heading

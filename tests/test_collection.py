@@ -253,3 +253,15 @@ def test_a_run_with_collector_processes_is_reproducible(tmp_path, mode):
         states.append(torch.load(run_dir / "policy.pt", weights_only=False)["state_dict"])
         assert (run_dir / "episodes.csv").read_text() == (tmp_path / "a" / "lstm_ddpg" / "episodes.csv").read_text()
     assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
+
+
+def test_exploration_factory_takes_the_random_heading_probabilities_from_the_recipe():
+    x = load_recipe("lstm_ddpg_supervised", ["exploration.eps_init=0.05", "exploration.eps_end=0.01"]).exploration
+    env = training_env(ENV["scenario"], 2, seed=3, overrides=ENV["overrides"])
+    kw = dict(sigma_init=x.sigma_init, sigma_end=x.sigma_end, annealing_frames=100)
+    explore = exploration_module(x.kind, env.action_spec_unbatched, eps_init=x.eps_init, eps_end=x.eps_end, **kw)
+    assert explore.eps.item() == pytest.approx(0.05) and explore.eps_end.item() == pytest.approx(0.01)
+    explore.step(100)
+    assert explore.eps.item() == pytest.approx(0.01)
+    default = exploration_module(x.kind, env.action_spec_unbatched, **kw)  # the paper's 0.2 -> 0.02
+    assert default.eps.item() == pytest.approx(0.2) and default.eps_end.item() == pytest.approx(0.02)

@@ -265,11 +265,14 @@ def exploration_module(
     annealing_frames: int,
     calm_after: float = 5.0,
     correlation_steps: float = 0.0,
+    eps_init: float = 0.2,
+    eps_end: float = 0.02,
 ) -> TensorDictModuleBase:
     """The exploration noise of a deterministic actor: ``plume_epsilon`` (the paper's), ``gaussian`` or ``ou``.
 
-    Every kind anneals over ``annealing_frames`` frames through its ``step(frames)``. ``calm_after`` (s) and
-    ``correlation_steps`` are ``plume_epsilon``'s (:class:`~plume_rl.modules.PlumeEpsilonGreedy`).
+    Every kind anneals over ``annealing_frames`` frames through its ``step(frames)``. ``calm_after`` (s),
+    ``correlation_steps`` and the random-heading probabilities ``eps_init`` / ``eps_end`` are ``plume_epsilon``'s
+    (:class:`~plume_rl.modules.PlumeEpsilonGreedy`).
     """
     if kind == "plume_epsilon":
         return PlumeEpsilonGreedy(
@@ -279,6 +282,8 @@ def exploration_module(
             annealing_num_steps=annealing_frames,
             calm_after=calm_after,
             correlation_steps=correlation_steps,
+            eps_init=eps_init,
+            eps_end=eps_end,
         )
     if kind == "gaussian":
         return gaussian_exploration(action_spec, sigma_init, sigma_end, annealing_frames)

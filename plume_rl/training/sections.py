@@ -300,6 +300,9 @@ class ExplorationConfig:
         calm_after: ``plume_epsilon``: seconds without a detection after which noise is applied.
         correlation_steps: ``plume_epsilon``: correlation time of its Gaussian noise (steps; an AR(1) process per
             vehicle, so that a lost vehicle holds an offset heading for legs of about this many steps); 0: white.
+        eps_init: ``plume_epsilon``: initial probability that a lost vehicle's heading is replaced by a uniform
+            random one.
+        eps_end: ``plume_epsilon``: final probability (annealed with the noise over ``annealing_frames``).
     """
 
     kind: Literal["plume_epsilon", "gaussian", "ou"] = "plume_epsilon"
@@ -308,6 +311,8 @@ class ExplorationConfig:
     annealing_frames: int = 100_000
     calm_after: float = 5.0
     correlation_steps: float = 0.0
+    eps_init: float = 0.2
+    eps_end: float = 0.02
 
     def __post_init__(self) -> None:
         check("sigma_init", self.sigma_init, ge=0)
@@ -317,6 +322,12 @@ class ExplorationConfig:
         check("correlation_steps", self.correlation_steps, ge=0)
         if self.correlation_steps and self.kind != "plume_epsilon":
             raise ValueError(f"correlation_steps is for kind 'plume_epsilon' only, not {self.kind!r}")
+        check("eps_init", self.eps_init, ge=0, le=1)
+        check("eps_end", self.eps_end, ge=0, le=1)
+        if self.eps_end > self.eps_init:
+            raise ValueError(f"eps_end must be <= eps_init, got eps_end={self.eps_end}, eps_init={self.eps_init}")
+        if (self.eps_init, self.eps_end) != (0.2, 0.02) and self.kind != "plume_epsilon":
+            raise ValueError(f"eps_init and eps_end are for kind 'plume_epsilon' only, not {self.kind!r}")
 
 
 @dataclass(frozen=True)
