@@ -14,6 +14,8 @@
 # - the actor waits optim.actor_delay_frames while the critic learns the clone's own values;
 # - model.frame: upflow: the actor's output is the heading relative to the measured upflow direction;
 # - learning rates 10x the paper's (1e-4 / 1e-3);
+# - exploration noise on lost vehicles of 0.3 rad and a 5 % chance of a random heading at first (the ddpg recipes:
+#   0.6 rad and 20 %), annealed to 0.1 rad and 2 %: the clone's search, less disturbed;
 # - the final policy is the best of the intermediate evaluations, run on validation episodes (eval.keep_best), and
 #   of its 4 best candidates the one that scores best again on 1,000 other validation episodes (eval.finalists).
 name: lstm_ddpg_supervised
@@ -54,6 +56,8 @@ replay:
   slice_len: 32
 exploration:
   kind: plume_epsilon
+  sigma_init: 0.3            # rad; TD3's 0.1 of the action range (the other recipes: 0.6)
+  eps_init: 0.05             # a uniform random heading (the paper's modified epsilon-greedy: 0.2)
 pretrain:
   expert: surge-cast
   episodes: 3000             # collected on the fly unless pretrain.demos names a folder from `plume-rl demos`
