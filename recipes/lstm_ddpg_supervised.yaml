@@ -1,7 +1,7 @@
 # Algorithm 2 with expert-supervised pretraining (Section VI-D), made to keep what it is given: expert
 # demonstrations seed the replay buffer, the actor is pretrained by behaviour cloning on whole episodes and the critic
 # by TD on the expert data; then TD3+BC on mixed batches, the BC term and the expert share annealing to a floor. The
-# default recipe of `plume-rl train`; it stops on its frame budget (14–21 minutes alone on this 2-core host, whose
+# default recipe of `plume-rl train`; it stops on its frame budget (12–21 minutes alone on this 2-core host, whose
 # speed varies).
 #
 # Deviations from the paper, each measured in docs/training.md ("Tuning"):
