@@ -57,7 +57,7 @@ replay:
 exploration:
   kind: plume_epsilon
   sigma_init: 0.3            # rad; TD3's 0.1 of the action range (the other recipes: 0.6)
-  eps_init: 0.05             # a uniform random heading (the paper's modified epsilon-greedy: 0.2)
+  eps_init: 0.05             # a uniform random heading (the other recipes: 0.2; the paper gives no value)
 pretrain:
   expert: surge-cast
   episodes: 3000             # collected on the fly unless pretrain.demos names a folder from `plume-rl demos`

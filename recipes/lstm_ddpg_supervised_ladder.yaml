@@ -2,8 +2,10 @@
 # runs steady, paper, meander and turbulent side by side (env.scenarios: num_envs / 4 vehicles on each), so that
 # every batch holds episodes of every rung. The demonstrations, the validation episodes and the final evaluation stay
 # on `scenario` (paper); score the result on every rung with `plume-rl evaluate RUN --scenario S`
-# (docs/scenarios.md, "The ladder"). Everything else is the default recipe's, but eval.finalists: its figures were
-# measured before the default recipe chose among finalists, so it keeps the single best by validation.
+# (docs/scenarios.md, "The ladder"). Everything else is the default recipe's, but eval.finalists and the exploration
+# noise: its figures were measured before the default recipe chose among finalists and explored less (0.3 rad, 5 %),
+# so it keeps the single best by validation and the other DDPG recipes' noise (0.6 rad, 20 %
+# random headings).
 name: lstm_ddpg_supervised_ladder
 algorithm: lstm_ddpg
 description: "The default supervised LSTM-DPG, trained on the whole scenario ladder (domain randomisation)"
