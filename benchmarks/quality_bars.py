@@ -10,10 +10,11 @@ Usage::
 Each recipe is trained once per seed with ``plume-rl train`` on its frame budget (the same seed gives the same
 policy however busy the machine is; wall time and frames/s are printed beside it) and its final policy is scored by
 the evaluation protocol on ``--episodes`` test episodes (evaluation seed 0: the same episodes for every policy). The
-classical baselines are scored on the same episodes. Seeds: 0-4 for ``lstm_ddpg_supervised``, 0-2 for the others,
-unless ``--seeds`` is given. The trainings run through the scale-out engine (Ray Tune,
-:func:`plume_rl.scaleout.engine.run_trials`): ``--jobs 2`` trains two runs side by side, the cores shared among them
-(say so beside the times); ``--address`` runs them on a Ray cluster.
+classical baselines are scored on the same episodes: the protocol's episodes depend on the vehicles per wave, so
+they run with the trainings' ``eval.num_envs`` (100; ``plume-rl evaluate`` defaults to 64, other episodes). Seeds:
+0-4 for ``lstm_ddpg_supervised``, 0-2 for the others, unless ``--seeds`` is given. The trainings run through the
+scale-out engine (Ray Tune, :func:`plume_rl.scaleout.engine.run_trials`): ``--jobs 2`` trains two runs side by
+side, the cores shared among them (say so beside the times); ``--address`` runs them on a Ray cluster.
 
 The bars, each checked on every seed (not on the mean):
 
@@ -111,6 +112,13 @@ def main() -> None:
         for s in (args.seeds if args.seeds is not None else DEFAULT_SEEDS.get(r, [0, 1, 2]))
     ]
     check_trials(trials)  # every config error before any training
+    # the protocol's test episodes depend on the vehicles per wave: the baselines run on the trainings' own layout
+    from plume_rl.training.recipe import load_recipe
+
+    layouts = {load_recipe(t.recipe, list(t.overrides)).eval.num_envs for t in trials}
+    if len(layouts) > 1:
+        raise SystemExit(f"the runs evaluate with different eval.num_envs {sorted(layouts)}: other test episodes")
+    eval_envs = layouts.pop()
     cpus, num_cpus = trial_resources(args.jobs, args.address)
     check_address(args.address)
     out = create_run_dir("bars", args.out)
@@ -129,8 +137,9 @@ def main() -> None:
 
     base = {}
     for name in args.baselines:
-        s = evaluate(name, "paper", episodes=args.episodes).summary
+        s = evaluate(name, "paper", episodes=args.episodes, num_envs=eval_envs).summary
         base[name] = {"success": s["success_rate"], "steps": s["mean_steps"], "found_steps": s["mean_steps_found"]}
+        base[name]["num_envs"] = eval_envs
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": base}, indent=1))
     report(results, base)
 
@@ -158,7 +167,8 @@ def report(results: list[dict], base: dict[str, dict]) -> None:
             f"{_mean_std([x['steps'] for x in rows], '{:.1f}')} |"
         )
     for name, b in base.items():
-        print(f"| {name} (baseline) | - | {b['success']:.2%} | - | {b['steps']:.1f} |")
+        label = f"{name} (baseline, {b.get('num_envs', 64)} per wave)"
+        print(f"| {label} | - | {b['success']:.2%} | - | {b['steps']:.1f} |")
 
     print("\nBars (every seed):")
     for r, paper in PAPER_SUCCESS.items():
