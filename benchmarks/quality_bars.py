@@ -111,11 +111,9 @@ def main() -> None:
         for r in args.recipes
         for s in (args.seeds if args.seeds is not None else DEFAULT_SEEDS.get(r, [0, 1, 2]))
     ]
-    check_trials(trials)  # every config error before any training
+    configs = check_trials(trials)  # every config error before any training
     # the protocol's test episodes depend on the vehicles per wave: the baselines run on the trainings' own layout
-    from plume_rl.training.recipe import load_recipe
-
-    layouts = {load_recipe(t.recipe, list(t.overrides)).eval.num_envs for t in trials}
+    layouts = {c.eval.num_envs for c in configs}
     if len(layouts) > 1:
         raise SystemExit(f"the runs evaluate with different eval.num_envs {sorted(layouts)}: other test episodes")
     eval_envs = layouts.pop()
@@ -138,8 +136,12 @@ def main() -> None:
     base = {}
     for name in args.baselines:
         s = evaluate(name, "paper", episodes=args.episodes, num_envs=eval_envs).summary
-        base[name] = {"success": s["success_rate"], "steps": s["mean_steps"], "found_steps": s["mean_steps_found"]}
-        base[name]["num_envs"] = eval_envs
+        base[name] = {
+            "success": s["success_rate"],
+            "steps": s["mean_steps"],
+            "found_steps": s["mean_steps_found"],
+            "num_envs": eval_envs,
+        }
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": base}, indent=1))
     report(results, base)
 

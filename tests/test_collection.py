@@ -263,5 +263,5 @@ def test_exploration_factory_takes_the_random_heading_probabilities_from_the_rec
     assert explore.eps.item() == pytest.approx(0.05) and explore.eps_end.item() == pytest.approx(0.01)
     explore.step(100)
     assert explore.eps.item() == pytest.approx(0.01)
-    default = exploration_module(x.kind, env.action_spec_unbatched, **kw)  # the paper's 0.2 -> 0.02
+    default = exploration_module(x.kind, env.action_spec_unbatched, **kw)  # the module's 0.2 -> 0.02
     assert default.eps.item() == pytest.approx(0.2) and default.eps_end.item() == pytest.approx(0.02)

@@ -14,10 +14,13 @@ import os
 import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from plume_rl.config import ConfigError
 from plume_rl.files import safe_name
+
+if TYPE_CHECKING:
+    from plume_rl.training.recipe import RecipeConfig
 
 __all__ = ["SPEC_FILE", "SweepError", "SweepSpec", "Trial", "check_trials", "parse_grid", "parse_seeds"]
 
@@ -94,8 +97,11 @@ class Trial:
         return f"{self.folder}/seed{self.seed}"
 
 
-def check_trials(trials: list[Trial]) -> None:
+def check_trials(trials: list[Trial]) -> list[RecipeConfig]:
     """Loads every trial's recipe with its overrides (:func:`plume_rl.training.recipe.load_recipe`).
+
+    Returns:
+        The loaded configs, one per trial, in order.
 
     Raises:
         SweepError: Naming the trial's configuration (or its recipe, when the configuration is the recipe itself)
@@ -103,12 +109,14 @@ def check_trials(trials: list[Trial]) -> None:
     """
     from plume_rl.training.recipe import load_recipe
 
+    configs = []
     for t in trials:
         try:
-            load_recipe(t.recipe, list(t.overrides))
+            configs.append(load_recipe(t.recipe, list(t.overrides)))
         except (ConfigError, FileNotFoundError, KeyError, ValueError) as e:
             where = f"recipe {t.recipe!r}" if t.config == Path(t.recipe).stem else f"configuration {t.config!r}"
             raise SweepError(f"{where}: {e}") from e
+    return configs
 
 
 def ray_actors(trial: Trial) -> int:

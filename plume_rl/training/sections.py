@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from plume_rl.config import RangeError, check
@@ -326,9 +326,8 @@ class ExplorationConfig:
         check("eps_end", self.eps_end, ge=0, le=1)
         if self.eps_end > self.eps_init:
             raise ValueError(f"eps_end must be <= eps_init, got eps_end={self.eps_end}, eps_init={self.eps_init}")
-        default = {f.name: f.default for f in fields(self)}
-        eps_set = self.eps_init != default["eps_init"] or self.eps_end != default["eps_end"]
-        if eps_set and self.kind != "plume_epsilon":
+        eps_set = (self.eps_init, self.eps_end) != (ExplorationConfig.eps_init, ExplorationConfig.eps_end)
+        if eps_set and self.kind != "plume_epsilon":  # the defaults are the class attributes
             raise ValueError(f"eps_init and eps_end are for kind 'plume_epsilon' only, not {self.kind!r}")
 
 
