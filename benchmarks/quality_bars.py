@@ -97,7 +97,7 @@ def main() -> None:
 
     from plume_rl.runs import create_run_dir
     from plume_rl.scaleout.engine import check_address, run_trials, trial_resources
-    from plume_rl.scaleout.spec import Trial, check_trials
+    from plume_rl.scaleout.spec import SweepError, Trial, check_trials, evaluation_layout
 
     per_recipe: dict[str, list[str]] = {r: [] for r in args.recipes}
     for item in args.set:
@@ -112,11 +112,10 @@ def main() -> None:
         for s in (args.seeds if args.seeds is not None else DEFAULT_SEEDS.get(r, [0, 1, 2]))
     ]
     configs = check_trials(trials)  # every config error before any training
-    # the protocol's test episodes depend on the vehicles per wave: the baselines run on the trainings' own layout
-    layouts = {c.eval.num_envs for c in configs}
-    if len(layouts) > 1:
-        raise SystemExit(f"the runs evaluate with different eval.num_envs {sorted(layouts)}: other test episodes")
-    eval_envs = layouts.pop()
+    try:  # the protocol's test episodes depend on the vehicles per wave: the baselines run on the trainings' own
+        eval_envs = evaluation_layout(trials, configs)
+    except SweepError as e:
+        raise SystemExit(str(e)) from e
     cpus, num_cpus = trial_resources(args.jobs, args.address)
     check_address(args.address)
     out = create_run_dir("bars", args.out)

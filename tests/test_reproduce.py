@@ -14,6 +14,7 @@ def test_reproduce_smoke_profile(tmp_path, capsys):
     assert (out / "table.md").read_text() == table
     for column in ("dp", "ddpg", "lstm_ddpg", "lstm_ddpg_supervised", "ppo", "surge-cast", "upflow"):
         assert column in table
+    assert "(8 vehicles per wave, every column)" in table  # the baselines on the trainings' own test episodes
     assert "(98.81%)" in table and "(13.10%)" in table  # the paper's success rates beside ours
     assert " ± " in table  # two seeds: mean ± std
     assert "Success, worst seed" in table and "Success per seed" in table

@@ -12,6 +12,7 @@ from plume_rl.cli import main
 from plume_rl.evaluation import wilson_interval
 from plume_rl.scaleout import SweepError, SweepSpec, aggregate_runs, parse_grid, parse_seeds, summarise, write_report
 from plume_rl.scaleout.engine import check_address, run_sweep
+from plume_rl.scaleout.spec import check_trials, evaluation_layout
 
 
 # ---------------------------------------------------------------------------------------------------------- specs
@@ -57,6 +58,14 @@ def test_trials_are_every_configuration_times_every_seed():
     assert trials[1].overrides == ("collector.total_frames=128", "optim.tau=0.01", "seed=1")
     assert len({t.trial_id for t in trials}) == 4
     spec.check()
+
+
+def test_trainings_share_one_evaluation_layout_or_say_which_differ():
+    same = SweepSpec("ddpg", (0, 1), (), parse_grid(["optim.tau=0.01,0.02"])).trials()
+    assert evaluation_layout(same, check_trials(same)) == 100  # EvalConfig's default: the recipes' test episodes
+    mixed = SweepSpec("ddpg", (0,), (), parse_grid(["eval.num_envs=100,64"])).trials()
+    with pytest.raises(SweepError, match=r"64 \(eval.num_envs_64/seed0\), 100 \(eval.num_envs_100/seed0\)"):
+        evaluation_layout(mixed, check_trials(mixed))
 
 
 def test_a_bad_grid_key_or_value_is_an_error_naming_it():

@@ -1,7 +1,9 @@
 """``plume-rl reproduce``: train and evaluate every method of Table I and print the table beside the paper's numbers.
 
 Each learned method is a recipe trained with the profile's budget, once per seed. The DP expert and the classical
-baselines are evaluated directly. Every column is scored by the same evaluation protocol (:mod:`plume_rl.evaluation`).
+baselines are evaluated directly. Every column is scored by the same evaluation protocol (:mod:`plume_rl.evaluation`)
+on the same test episodes: the baselines run with the trainings' ``eval.num_envs`` vehicles per wave, on which the
+protocol's episodes depend.
 With several seeds a cell shows ``mean ± std``; the paper's value follows in brackets. The success rate is also
 given per seed and for the worst seed, and the convergence as the episodes each run needs until its 100-episode
 moving training success first reaches 95 % (:func:`plume_rl.evaluation.episodes_to_success`) beside the paper's
@@ -142,7 +144,7 @@ def reproduce(
     from plume_rl.evaluation import convergence_from_log, episodes_to_success, evaluate, read_training_log
     from plume_rl.runs import create_run_dir
     from plume_rl.scaleout.engine import check_address, run_trials, trial_resources
-    from plume_rl.scaleout.spec import Trial, check_trials
+    from plume_rl.scaleout.spec import Trial, check_trials, evaluation_layout
 
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; one of {', '.join(PROFILES)}")
@@ -159,7 +161,8 @@ def reproduce(
         extra = [*prof.get("per_recipe", {}).get(name, [])]
         extra += prof.get("supervised", []) if name == "lstm_ddpg_supervised" else []
         trials += [Trial(name, name, s, (*overrides, *extra, f"seed={s}"), name) for s in seeds]
-    check_trials(trials)  # every config error before any training
+    configs = check_trials(trials)  # every config error before any training
+    num_envs = evaluation_layout(trials, configs)  # the baselines run on the trainings' own test episodes
     if out is None:
         folder = create_run_dir(profile, "runs/reproduce")
     else:
@@ -180,7 +183,7 @@ def reproduce(
         to95 = episodes_to_success(read_training_log(log).success, 0.95) if log.is_file() else None
         cells.setdefault(trial.recipe, []).append(_cells(summary, conv, to95))
     for name in BASELINES:
-        report = evaluate(name, scenario, episodes=prof["episodes"], overrides=sc_over)
+        report = evaluate(name, scenario, episodes=prof["episodes"], num_envs=num_envs, overrides=sc_over)
         cells[name] = [_cells(report.summary, None)]
     columns = ["dp", *LEARNED, *BASELINES[1:]]
     header = "| | " + " | ".join(columns) + " |\n|---|" + "---:|" * len(columns) + "\n"
@@ -199,8 +202,11 @@ def reproduce(
             row.append(f"{pick(vals):.2%}" if pick else " / ".join(f"{v:.1%}" for v in vals))
         lines.append(f"| {label} | " + " | ".join(row) + " |")
     table = (
-        f"Profile '{profile}', scenario '{scenario}', seeds {list(seeds)}, {prof['episodes']} evaluation episodes; "
-        "the paper's Table I in brackets.\n\n" + header + "\n".join(lines) + "\n"
+        f"Profile '{profile}', scenario '{scenario}', seeds {list(seeds)}, {prof['episodes']} evaluation episodes "
+        f"({num_envs} vehicles per wave, every column); the paper's Table I in brackets.\n\n"
+        + header
+        + "\n".join(lines)
+        + "\n"
     )
     (folder / "table.md").write_text(table)
     if figures:

@@ -22,7 +22,16 @@ from plume_rl.files import safe_name
 if TYPE_CHECKING:
     from plume_rl.training.recipe import RecipeConfig
 
-__all__ = ["SPEC_FILE", "SweepError", "SweepSpec", "Trial", "check_trials", "parse_grid", "parse_seeds"]
+__all__ = [
+    "SPEC_FILE",
+    "SweepError",
+    "SweepSpec",
+    "Trial",
+    "check_trials",
+    "evaluation_layout",
+    "parse_grid",
+    "parse_seeds",
+]
 
 #: The spec's file in the sweep folder.
 SPEC_FILE = "sweep.json"
@@ -117,6 +126,29 @@ def check_trials(trials: list[Trial]) -> list[RecipeConfig]:
             where = f"recipe {t.recipe!r}" if t.config == Path(t.recipe).stem else f"configuration {t.config!r}"
             raise SweepError(f"{where}: {e}") from e
     return configs
+
+
+def evaluation_layout(trials: list[Trial], configs: list[RecipeConfig]) -> int:
+    """The vehicles per wave (``eval.num_envs``) that every trial's test episodes are run with.
+
+    The protocol's episode ``w·B + row`` depends on ``B`` (:func:`plume_rl.evaluation.evaluate`), so baselines
+    scored beside the trainings must run with their ``B`` to see the same episodes, and trainings that differ in it
+    cannot share a table.
+
+    Args:
+        trials: The trials, in the order of ``configs``.
+        configs: Their loaded configs (:func:`check_trials`).
+
+    Raises:
+        SweepError: Naming a trial of each ``eval.num_envs`` when they differ.
+    """
+    layouts: dict[int, str] = {}
+    for t, cfg in zip(trials, configs, strict=True):
+        layouts.setdefault(cfg.eval.num_envs, t.trial_id)
+    if len(layouts) > 1:
+        found = ", ".join(f"{b} ({trial})" for b, trial in sorted(layouts.items()))
+        raise SweepError(f"the trainings evaluate with different eval.num_envs: {found}; their test episodes differ")
+    return next(iter(layouts))
 
 
 def ray_actors(trial: Trial) -> int:
