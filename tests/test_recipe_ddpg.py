@@ -278,11 +278,18 @@ def test_train_cli_and_bad_input(tmp_path, capsys):
 
     entities = {c.entity_path for c in RrdReader(tmp_path / "ddpg" / "episodes.rrd").stream().to_chunks()}
     assert {"/episode_000/world/map/vehicle", "/episode_001/world/map/vehicle"} <= entities
+    # evaluating the run on other vehicles per wave than its own test report's is other episodes: a warning says so
+    run, same = str(tmp_path / "ddpg"), ["--scenario", "steady", "--set", "max_steps=40", "--set", "plume.spin_up=20"]
+    for num_envs, warned in (("4", True), ("8", False)):
+        out = str(tmp_path / "evals" / num_envs)
+        assert main(["evaluate", run, *same, "--episodes", "8", "--num-envs", num_envs, "--out", out]) == 0
+        err = capsys.readouterr().err
+        assert ("with 8 vehicles per wave" in err and "num_envs=8 (--num-envs 8)" in err) is warned
     assert main(["train", "ddpg", "optim.lr_actr=1", "--root", str(tmp_path)]) == 2
     assert "optim.lr_actr" in capsys.readouterr().err
     assert main(["train", "nope", "--root", str(tmp_path)]) == 2
     assert main(["train", "--resume", str(tmp_path / "missing")]) == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["ddpg"]  # bad input made no run folder
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ddpg", "evals"]  # bad input made no run folder
 
 
 def test_fused_plume_loops_run_in_training_only(tmp_path, monkeypatch):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -148,6 +149,12 @@ def prepare_comparison(
     convergence: list[int | None] = []
     warnings: list[str] = []
     for s in specs:
+        if (layout := _test_layout(s.source, sc.name, seed, overrides)) not in (None, num_envs):
+            warnings.append(
+                f"'{s.name}' scored its own test episodes with {layout} vehicles per wave; the protocol's episodes "
+                f"depend on it, so {num_envs} gives other episodes; num_envs={layout} (--num-envs {layout}) scores the "
+                "same ones"
+            )
         log = s.source.parent / "episodes.csv" if s.source is not None else None
         c = None
         if log is not None and log.is_file():
@@ -163,6 +170,26 @@ def prepare_comparison(
         for s in specs
     ]
     return Comparison(sc, evaluations, dirs, out, convergence, warnings)
+
+
+def _test_layout(source: Path | None, scenario: str, seed: int, overrides: dict[str, Any]) -> int | None:
+    """The vehicles per wave of a run's own test report (``eval/summary.json`` beside its policy file).
+
+    ``None`` unless the run has such a report for this scenario, evaluation seed and scenario overrides.
+    """
+    path = source.parent / "eval" / "summary.json" if source is not None else None
+    if path is None or not path.is_file():
+        return None
+    try:
+        config = json.loads(path.read_text(encoding="utf-8"))["config"]
+        same = (config["scenario"], config["seed"], config.get("overrides") or {}) == (
+            scenario,
+            seed,
+            json.loads(json.dumps(overrides)),
+        )
+        return int(config["num_envs"]) if same else None
+    except (KeyError, TypeError, ValueError):  # not a report this version wrote: nothing to compare with
+        return None
 
 
 def compare(
