@@ -112,7 +112,7 @@ def main() -> None:
         for s in (args.seeds if args.seeds is not None else DEFAULT_SEEDS.get(r, [0, 1, 2]))
     ]
     configs = check_trials(trials)  # every config error before any training
-    try:  # the protocol's test episodes depend on the vehicles per wave: the baselines run on the trainings' own
+    try:  # the test episodes depend on the vehicles per wave: the baselines run with the trainings' eval.num_envs
         eval_envs = evaluation_layout(trials, configs)
     except SweepError as e:
         raise SystemExit(str(e)) from e
