@@ -173,6 +173,13 @@ class SurgeCastPolicy(PlumePolicy):
         self.legs = torch.where(start_cast, 0, self.legs)
         self.leg_end = torch.where(start_cast, t + self.cast_leg, self.leg_end)
 
+        # on the first zigzag leg, once the vehicle has moved, the side is the one its held heading points to: for
+        # surge/cast's own paths the side it chose at reset; for a learner it labels (DAgger) that started on the other
+        # side of upflow, "carry on and alternate from there", not "turn round" (labels it can follow from its past)
+        moved = (self.mode == FIND) & (self.legs == 0) & (t > self.last_time + 1e-6)
+        held = torch.sin(tensordict.get("heading").reshape(-1) - up_mean)
+        self.sign = torch.where(moved & (held != 0), torch.sign(held), self.sign)
+
         # legs that ended flip side and grow
         cast, find = self.mode == CAST, self.mode == FIND
         turn = (cast | find) & (t >= self.leg_end - 1e-6)
