@@ -5,7 +5,9 @@ Every vehicle runs its own three-state machine, from its own measurements only (
 * **find plume** — before the first detection: zigzag across the (running-mean) flow, legs at ``±find_angle`` from
   upflow, so that the vehicle sweeps crosswind while it works its way upflow. The first leg lasts half as long as the
   others so that the sweep is centred on the start, and goes to the side of upflow that the vehicle's (random)
-  initial heading points to; legs grow by ``find_growth``.
+  initial heading points to; once the vehicle has moved, to the side its held heading points to (the same for
+  surge/cast's own paths; a learner it labels that set off the other way is told to carry on there, not to turn
+  round); legs grow by ``find_growth``.
 * **track-in / surge** — within ``lambda_`` seconds of the last detection: head against the flow measured right now,
   offset by ``surge_offset`` towards the side on which the plume was last re-acquired (the plume's centre lies on the
   side the vehicle was casting towards when it hit the plume's edge).
