@@ -1,13 +1,14 @@
 # Algorithm 2 with expert-supervised pretraining (Section VI-D), made to keep what it is given: expert
 # demonstrations seed the replay buffer, the actor is pretrained by behaviour cloning on whole episodes and the critic
 # by TD on the expert data; then TD3+BC on mixed batches, the BC term and the expert share annealing to a floor. The
-# default recipe of `plume-rl train`; it stops on its frame budget (12–21 minutes alone on this 2-core host, whose
+# default recipe of `plume-rl train`; it stops on its frame budget (10–21 minutes alone on this 2-core host, whose
 # speed varies).
 #
 # Deviations from the paper, each measured in docs/training.md ("Tuning"):
 # - the expert is surge/cast (pretrain.expert=dp for the paper's DP expert: its clone scores far lower);
 # - DAgger rounds after cloning: surge/cast labels the clone's own states, and keeps labelling the online data, which
-#   the BC term then reads on every row;
+#   the BC term then reads on every row (its first zigzag leg takes the side the vehicle set off to, so the labels
+#   never tell a clone to turn round: since the twentieth session, +0.25 points over eight seeds);
 # - the learner is TD3 (twin Q heads, target-policy smoothing, delayed actor) with an annealed TD3+BC term;
 # - the critic is an LSTM trunk over the observation with LayerNorm Q heads on (embedding, action), and its
 #   state, like the actor's, is stored with the data (R2D2);
