@@ -177,31 +177,33 @@ def test_find_plume_zigzag_and_cast_return(steady):
     assert abs(wrapped(a.squeeze() - math.pi).abs().item() - math.radians(135.0)) < 1e-5
 
 
+def first_leg_sides(policy, held=None, steps=7):
+    """Upflow -x, initial heading +y; the side of upflow of each heading the policy returns at t = 1 ... steps.
+
+    ``held``: the heading the vehicle holds in its first step instead of the policy's own (a learner that went its way);
+    after that it holds what the policy says.
+    """
+    td = obs(1, t=0.0, init=[True])
+    td.set("heading", torch.tensor([[math.pi / 2]]))  # sin(pi/2 - pi) < 0: surge/cast's side at reset is -1
+    first = policy(td)["action"]
+    held, sides = (first if held is None else held), []
+    for t in range(1, steps + 1):
+        td = obs(1, t=float(t), init=[False])
+        td.set("heading", held)
+        held = policy(td)["action"]
+        sides.append(1 if wrapped(held - math.pi).item() > 0 else -1)
+    return first, sides
+
+
 def test_the_first_find_leg_follows_the_side_the_vehicle_took(steady):
     """A learner it labels (DAgger) that set off on the other side of upflow is told to carry on there."""
     policy = SurgeCastPolicy(steady, find_leg=4.0, find_growth=1.0)
     up, angle = math.pi, policy.find_angle  # flow along +x: upflow is -x
-    td = obs(1, t=0.0, init=[True])
-    td.set("heading", torch.tensor([[math.pi / 2]]))  # starts pointing +y: sin(pi/2 - pi) < 0, the side -1
-    a = policy(td)["action"]
+    a, sides = first_leg_sides(policy, held=torch.tensor([[up + angle]]))  # the vehicle went the other way
     assert abs(wrapped(a - (up - angle)).item()) < 1e-5
-    held, sides = torch.tensor([[up + angle]]), []  # the vehicle went the other way, and then follows the labels
-    for t in range(1, 8):
-        td = obs(1, t=float(t), init=[False])
-        td.set("heading", held)
-        held = policy(td)["action"]
-        sides.append(1 if wrapped(held - up).item() > 0 else -1)
     assert sides == [1, -1, -1, -1, -1, 1, 1]  # its side until the half leg ends at 2 s, then 4 s legs from there
     # surge/cast's own path is unchanged: its held heading is on the side it chose
-    own = SurgeCastPolicy(steady, find_leg=4.0, find_growth=1.0)
-    td = obs(1, t=0.0, init=[True])
-    td.set("heading", torch.tensor([[math.pi / 2]]))
-    held, own_sides = own(td)["action"], []
-    for t in range(1, 8):
-        td = obs(1, t=float(t), init=[False])
-        td.set("heading", held)
-        held = own(td)["action"]
-        own_sides.append(1 if wrapped(held - up).item() > 0 else -1)
+    _, own_sides = first_leg_sides(SurgeCastPolicy(steady, find_leg=4.0, find_growth=1.0))
     assert own_sides == [-s for s in sides]
 
 
