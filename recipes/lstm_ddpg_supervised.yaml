@@ -18,7 +18,9 @@
 # - exploration noise on lost vehicles of 0.3 rad and a 5 % chance of a random heading at first (the ddpg recipes:
 #   0.6 rad and 20 %), annealed to 0.1 rad and 2 %: the clone's search, less disturbed;
 # - the final policy is the best of the intermediate evaluations, run on validation episodes (eval.keep_best), and
-#   of its 4 best candidates the one that scores best again on 1,000 other validation episodes (eval.finalists).
+#   of its 4 best candidates the one that scores best again on 1,000 other validation episodes (eval.finalists); of
+#   those within one standard error of the best success there, the one with the fewest mean steps
+#   (eval.finalist_rule: one_se, since the twenty-first session: the same success in fewer steps on 2 seeds of 8).
 name: lstm_ddpg_supervised
 algorithm: lstm_ddpg
 description: "LSTM-based DPG with expert supervision (the paper's best column), TD3+BC learner, frame budget"
@@ -78,5 +80,6 @@ eval:
   every_frames: 50000
   interim_episodes: 200
   keep_best: true
-  finalists: 4               # the 4 best candidates by validation are scored again on 1,000 episodes of seed 2
+  finalists: 4               # the 4 best candidates by validation are scored again on 1,000 episodes of seed 2 ...
+  finalist_rule: one_se      # ... and of those within one standard error of the best success, the fewest steps win
   finalist_episodes: 1000

@@ -350,6 +350,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         keep_best=cfg.eval.keep_best,
         finalist_episodes=cfg.eval.finalist_episodes,
         finalist_seed=cfg.eval.finalist_seed,
+        finalist_rule=cfg.eval.finalist_rule,
     )
     if average is not None:
         finals["policy-average.pt"] = average.average

@@ -280,6 +280,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         keep_best=cfg.eval.keep_best,
         finalist_episodes=cfg.eval.finalist_episodes,
         finalist_seed=cfg.eval.finalist_seed,
+        finalist_rule=cfg.eval.finalist_rule,
     )
     meta = {"recipe": cfg.name, "algorithm": cfg.algorithm, "seed": seed, "frames": frames, "episodes": episodes}
     report = save_and_evaluate(

@@ -16,6 +16,7 @@ from plume_rl.cli import main
 from plume_rl.evaluation import (
     EVAL_SEED_OFFSET,
     EpisodeRecord,
+    binomial_standard_error,
     check_training_seed,
     convergence_from_log,
     convergent_episode,
@@ -209,6 +210,17 @@ def test_wilson_edges_and_no_found_episodes():
         wilson_interval(3, 0)
     s = summarize([rec("lost", 10, -100.0), rec("out", 3, -100.0)])
     assert s["success_rate"] == 0.0 and math.isnan(s["path_efficiency_mean"]) and math.isnan(s["time_to_source_p90"])
+
+
+def test_binomial_standard_error_is_the_add_one_estimate():
+    # sqrt(p (1 - p) / n) at p = (k + 1) / (n + 2): 8 of 10 -> p = 0.75, sqrt(0.75 * 0.25 / 10)
+    assert binomial_standard_error(8, 10) == pytest.approx(math.sqrt(0.1875 / 10), rel=1e-12)
+    assert binomial_standard_error(1000, 1000) == pytest.approx(math.sqrt(1001 / 1002 / 1002 / 1000), rel=1e-12)
+    edge = binomial_standard_error(5, 5)
+    assert edge > 0 and binomial_standard_error(0, 5) == pytest.approx(edge, rel=1e-12)
+    for bad in ((3, 0), (-1, 5), (6, 5)):
+        with pytest.raises(ValueError, match="binomial_standard_error"):
+            binomial_standard_error(*bad)
 
 
 def test_markdown_table_compares_policies_side_by_side(reports):

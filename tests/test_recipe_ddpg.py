@@ -88,9 +88,10 @@ def test_supervised_recipe_pretrains_from_the_expert(tmp_path, monkeypatch, buff
 
     def scoring(actor, **_):
         validated.append(torch.cat([v.detach().flatten() for v in actor.state_dict().values()]))
-        return [0.75, 0.25][len(validated) - 1] if len(validated) <= 2 else 0.5
+        success = [0.75, 0.25][len(validated) - 1] if len(validated) <= 2 else 0.5
+        return {"success_rate": success, "mean_steps": 50.0}
 
-    monkeypatch.setattr(plume_rl.training.finals, "validation_success", scoring)
+    monkeypatch.setattr(plume_rl.training.finals, "validation_summary", scoring)
     over = [*TINY, "replay.slice_len=8", "pretrain.episodes=8", "pretrain.bc_steps=300", "pretrain.critic_steps=10"]
     over += ["pretrain.expert_frames=256", "pretrain.only_successful=false", "pretrain.num_envs=4"]
     over += ["pretrain.dagger_rounds=1", "pretrain.dagger_frames=64", "pretrain.dagger_bc_steps=5"]

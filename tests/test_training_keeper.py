@@ -21,15 +21,18 @@ def _tag(actor: torch.nn.Module) -> float:
 
 @pytest.fixture
 def scores(monkeypatch):
-    """Validation scores by (tag, seed): the first validation on seed 1, the finalists' on seed 2."""
-    table: dict[tuple[float, int], float] = {}
+    """Validation scores by (tag, seed): the first validation on seed 1, the finalists' on seed 2.
+
+    A key ``(tag, seed, "steps")`` sets that evaluation's mean steps (50 unless set).
+    """
+    table: dict[tuple, float] = {}
     calls = []
 
     def scoring(actor, *, seed, episodes, **_):
         calls.append((_tag(actor), seed, episodes))
-        return table[(_tag(actor), seed)]
+        return {"success_rate": table[(_tag(actor), seed)], "mean_steps": table.get((_tag(actor), seed, "steps"), 50.0)}
 
-    monkeypatch.setattr(plume_rl.training.finals, "validation_success", scoring)
+    monkeypatch.setattr(plume_rl.training.finals, "validation_summary", scoring)
     return table, calls
 
 
@@ -61,9 +64,9 @@ def test_finalists_are_the_best_by_validation_and_the_second_scoring_chooses(sco
     rows = keeper.final_choice(episodes=1000, seed=2)
     # one row per finalist in order of arrival, scored on the other episodes; the best of those wins
     assert rows == [
-        {"validation": 0.99, "finalist": 0.981, "source": "actor"},
-        {"validation": 0.98, "finalist": 0.993, "source": "actor"},
-        {"validation": 0.97, "finalist": 0.984, "source": "actor"},
+        {"validation": 0.99, "finalist": 0.981, "finalist_steps": 50.0, "source": "actor"},
+        {"validation": 0.98, "finalist": 0.993, "finalist_steps": 50.0, "source": "actor"},
+        {"validation": 0.97, "finalist": 0.984, "finalist_steps": 50.0, "source": "actor"},
     ]
     assert calls[-3:] == [(2.0, 2, 1000), (4.0, 2, 1000), (5.0, 2, 1000)]
     assert _tag(keeper.best) == 4.0 and keeper.best_success == 0.98
@@ -86,6 +89,34 @@ def test_final_choice_ties_go_to_the_better_first_score(scores):
     assert _tag(keeper.best) == 1.0
 
 
+def test_the_one_se_rule_takes_the_fewest_steps_among_those_the_success_cannot_separate(scores):
+    table, _ = scores
+    # 1,000 finalist episodes: 0.997 has a standard error of ~0.002 (add-one estimate), so 0.996 is within it, 0.993
+    # is not; of 0.997 and 0.996 the latter takes fewer steps
+    finalists = {1.0: (0.997, 45.3), 2.0: (0.996, 44.1), 3.0: (0.993, 44.0), 4.0: (0.995, 44.6)}
+    for tag, (second, steps) in finalists.items():
+        table.update({(tag, 1): 0.99, (tag, 2): second, (tag, 2, "steps"): steps})
+
+    def choose(rule: str) -> float:
+        keeper = _keeper(4)
+        for tag in finalists:
+            keeper(_actor(tag))
+        rows = keeper.final_choice(rule, episodes=1000, seed=2)
+        assert [r["finalist_steps"] for r in rows] == [table.get((t, 2, "steps")) for t in finalists]
+        return _tag(keeper.best)
+
+    assert choose("success") == 1.0
+    assert choose("one_se") == 2.0
+    # at 1000 / 1000 the band is ~0.001 wide: 0.999 falls outside it, and the fewer steps do not count
+    table.update({(1.0, 2): 1.0, (2.0, 2): 0.999})
+    assert choose("one_se") == 1.0
+    # equal steps within the band: as the success rule (the better finalist success)
+    table.update({(1.0, 2): 0.997, (2.0, 2): 0.996, (2.0, 2, "steps"): 45.3})
+    assert choose("one_se") == 1.0
+    with pytest.raises(ValueError, match="rule must be one of"):
+        _keeper(1).final_choice("fastest", episodes=1000, seed=2)
+
+
 def test_final_actors_choose_policy_pt(scores):
     table, calls = scores
     last = _actor(9.0)
@@ -103,9 +134,10 @@ def test_final_actors_choose_policy_pt(scores):
     assert selection == {
         "selected": "best finalist",
         "finalists": [
-            {"validation": 0.99, "finalist": 0.97, "source": "actor"},
-            {"validation": 0.98, "finalist": 0.99, "source": "actor"},
+            {"validation": 0.99, "finalist": 0.97, "finalist_steps": 50.0, "source": "actor"},
+            {"validation": 0.98, "finalist": 0.99, "finalist_steps": 50.0, "source": "actor"},
         ],
+        "finalist_rule": "success",
         "validation_success_rate": 0.98,
     }
     # one finalist: the best by validation, no second scoring
@@ -125,6 +157,7 @@ def test_final_actors_choose_policy_pt(scores):
         (["eval.finalists=3", "eval.finalist_seed=1"], "finalist_seed \\(1\\) must differ"),
         (["eval.finalists=0"], "finalists"),
         (["eval.finalist_episodes=0"], "finalist_episodes"),
+        (["eval.finalist_rule=fastest"], "finalist_rule must be"),
     ],
 )
 def test_finalist_settings_are_checked_at_load(overrides, message):

@@ -4,7 +4,8 @@
   demonstrations and the figures), :class:`EpisodeRecord`, the quick runner :func:`run_episodes`.
 - :mod:`plume_rl.evaluation.seeds`: evaluation and training seeds.
 - :mod:`plume_rl.evaluation.protocol`: :func:`prepare_evaluation`, :func:`evaluate`, :func:`compare`.
-- :mod:`plume_rl.evaluation.metrics`: :func:`summarize`, :func:`wilson_interval`, convergence of a training log.
+- :mod:`plume_rl.evaluation.metrics`: :func:`summarize`, :func:`wilson_interval`, :func:`binomial_standard_error`,
+  convergence of a training log.
 - :mod:`plume_rl.evaluation.report`: :class:`EvaluationReport`, :func:`write_report`, :func:`markdown_table`.
 
 **Metrics** (:func:`summarize`): Table I's minimum / maximum / average episode reward (undiscounted return), average
@@ -15,6 +16,7 @@ outcome breakdown, path efficiency and the distribution of the time to the sourc
 """
 
 from plume_rl.evaluation.metrics import (
+    binomial_standard_error,
     convergence_from_log,
     convergent_episode,
     episodes_to_success,
@@ -35,6 +37,7 @@ __all__ = [
     "Evaluation",
     "EvaluationReport",
     "TrainingLog",
+    "binomial_standard_error",
     "check_training_seed",
     "convergence_from_log",
     "convergent_episode",

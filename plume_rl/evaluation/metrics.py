@@ -15,6 +15,7 @@ from plume_rl.evaluation.rollout import EpisodeRecord
 from plume_rl.runs.logs import read_training_log
 
 __all__ = [
+    "binomial_standard_error",
     "convergence_from_log",
     "convergent_episode",
     "episodes_to_success",
@@ -50,6 +51,22 @@ def wilson_interval(successes: int, n: int, z: float = _Z95) -> tuple[float, flo
     low = 0.0 if successes == 0 else max(0.0, centre - half)  # exact bounds at the edges, free of rounding
     high = 1.0 if successes == n else min(1.0, centre + half)
     return low, high
+
+
+def binomial_standard_error(successes: int, n: int) -> float:
+    """Standard error of a success rate, ``sqrt(p̃ (1 − p̃) / n)`` with ``p̃ = (successes + 1) / (n + 2)``.
+
+    The add-one (Laplace) estimate keeps the error above 0 at 0 or ``n`` successes, where the plain ``p̂`` would call a
+    rate of 1000 / 1000 exact.
+
+    Args:
+        successes: Number of successes.
+        n: Number of trials (> 0).
+    """
+    if n < 1 or not 0 <= successes <= n:
+        raise ValueError(f"binomial_standard_error needs 0 <= successes <= n and n >= 1, got {successes}, {n}")
+    p = (successes + 1) / (n + 2)
+    return math.sqrt(p * (1 - p) / n)
 
 
 def _quantile(values: list[float], q: float) -> float:

@@ -6,6 +6,7 @@ Like :mod:`plume_rl.training.blocks`, each block takes plain values, never the r
 from __future__ import annotations
 
 import copy
+import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -13,9 +14,10 @@ from typing import Any
 
 import torch
 
-from plume_rl.evaluation import EvaluationReport, evaluate, write_report
+from plume_rl.evaluation import EvaluationReport, binomial_standard_error, evaluate, write_report
 from plume_rl.policies.policy_file import save_policy
 from plume_rl.policies.registry import PolicySpec
+from plume_rl.training.sections import FINALIST_RULES
 from plume_rl.transforms import stack_kwargs
 
 __all__ = [
@@ -25,10 +27,11 @@ __all__ = [
     "save_and_evaluate",
     "set_aside_finals",
     "validation_success",
+    "validation_summary",
 ]
 
 
-def validation_success(
+def validation_summary(
     actor: torch.nn.Module,
     *,
     history: int,
@@ -40,17 +43,25 @@ def validation_success(
     device: str = "cpu",
     overrides: Mapping[str, Any] | None = None,
     extra_features: tuple[str, ...] = (),
-) -> float:
-    """The success rate of ``actor`` (deterministic) on ``episodes`` evaluation episodes of ``seed``.
+) -> dict[str, float]:
+    """The evaluation summary of ``actor`` (deterministic) on ``episodes`` evaluation episodes of ``seed``.
 
-    Recipes call it on the validation seed, never on the test seed, so that choosing a policy by it does not look at
+    Recipes call it on the validation seeds, never on the test seed, so that choosing a policy by it does not look at
     the test episodes.
+
+    Returns:
+        :func:`plume_rl.evaluation.summarize`'s figures (``success_rate``, ``mean_steps``, ...).
     """
     spec = PolicySpec("interim", stack_kwargs(history, window, extra_features), lambda _env: actor)
     report = evaluate(
         spec, scenario, episodes=episodes, seed=seed, num_envs=num_envs, device=device, overrides=dict(overrides or {})
     )
-    return float(report.summary["success_rate"])
+    return dict(report.summary)
+
+
+def validation_success(actor: torch.nn.Module, **validation: Any) -> float:
+    """The success rate of :func:`validation_summary` (the same keyword arguments)."""
+    return float(validation_summary(actor, **validation)["success_rate"])
 
 
 class BestByValidation(torch.nn.Module):
@@ -146,30 +157,48 @@ class BestByValidation(torch.nn.Module):
             self.chosen.fill_(-1)
         return success
 
-    def final_choice(self, **episodes: Any) -> list[dict[str, float]]:
-        """Scores every kept actor on other episodes and makes the best of them :attr:`best`.
+    def final_choice(self, rule: str = "success", **episodes: Any) -> list[dict[str, float]]:
+        """Scores every kept actor on other episodes and makes the best of them by ``rule`` :attr:`best`.
 
-        Ties go to the better first score, then to the later actor.
+        With every good candidate a few failures short of 100 % on 1,000 episodes, their success rates differ by
+        about their noise (one binomial standard error is ~0.2 points at 99.5 %), while their mean steps, an average
+        over every episode, tell them apart steadily; ``one_se`` chooses by the steps among those the success cannot
+        separate.
 
         Args:
+            rule: One of :data:`~plume_rl.training.sections.FINALIST_RULES`: ``success`` (ties: the better first
+                score, then the later actor) or ``one_se`` (within one binomial standard error of the best success,
+                the fewest mean steps).
             **episodes: What differs from the first validation (``episodes``, ``seed``), as
-                :func:`validation_success` takes it.
+                :func:`validation_summary` takes it.
 
         Returns:
-            One row per kept actor, in order of arrival: ``validation`` and ``finalist`` success rates, ``source``.
+            One row per kept actor, in order of arrival: ``validation`` and ``finalist`` success rates, the
+            finalist episodes' ``finalist_steps`` (mean steps), ``source``.
         """
+        if rule not in FINALIST_RULES:
+            raise ValueError(f"rule must be one of {FINALIST_RULES}, got {rule!r}")
         filled = sorted((int(o), i) for i, o in enumerate(self.order) if int(o) >= 0)
-        rows, keys = [], {}
+        rows, keys, steps = [], {}, {}
         for _, i in filled:
-            second = validation_success(self.kept[i], **{**self._validation, **episodes})
+            summary = validation_summary(self.kept[i], **{**self._validation, **episodes})
+            second, steps[i] = float(summary["success_rate"]), float(summary["mean_steps"])
             rows.append(
                 {
                     "validation": round(float(self.scores[i]), 6),
                     "finalist": second,
+                    "finalist_steps": round(steps[i], 3),
                     "source": self.SOURCES[int(self.sources[i])],
                 }
             )
             keys[i] = (second, float(self.scores[i]), int(self.order[i]))
+        if keys and rule == "one_se":
+            best = max(k[0] for k in keys.values())
+            n = int(episodes.get("episodes", self._validation["episodes"]))
+            band = best - binomial_standard_error(round(best * n), n) - 1e-9
+            near = [i for i in keys if keys[i][0] >= band]
+            fewest = min(steps[i] for i in near)
+            keys = {i: keys[i] for i in near if math.isclose(steps[i], fewest, rel_tol=0.0, abs_tol=1e-9)}
         if keys:
             self.chosen.fill_(max(keys, key=keys.__getitem__))
         return rows
@@ -219,12 +248,14 @@ def final_actors(
     keep_best: bool,
     finalist_episodes: int,
     finalist_seed: int,
+    finalist_rule: str = "success",
 ) -> tuple[dict[str, torch.nn.Module], dict[str, Any]]:
     """The actors a run saves, ``policy.pt`` first, and how ``policy.pt`` was chosen.
 
     Without ``keep_best`` (or without any validation) ``policy.pt`` is the last actor. With it, ``policy.pt`` is the
     keeper's best and the last actor is ``policy-last.pt``; a keeper with several finalists first scores them all on
-    ``finalist_episodes`` episodes of ``finalist_seed`` (:meth:`BestByValidation.final_choice`).
+    ``finalist_episodes`` episodes of ``finalist_seed`` and picks one by ``finalist_rule``
+    (:meth:`BestByValidation.final_choice`).
 
     Returns:
         ``(finals, selection)``: file name → actor, and ``selected`` / ``validation_success_rate`` /
@@ -234,8 +265,9 @@ def final_actors(
         return {"policy.pt": actor}, {"selected": "last", "validation_success_rate": None}
     selection: dict[str, Any] = {"selected": "best validation"}
     if len(keeper.kept) > 1:
-        selection["finalists"] = keeper.final_choice(episodes=finalist_episodes, seed=finalist_seed)
+        selection["finalists"] = keeper.final_choice(finalist_rule, episodes=finalist_episodes, seed=finalist_seed)
         selection["selected"] = "best finalist"
+        selection["finalist_rule"] = finalist_rule
     selection["validation_success_rate"] = keeper.best_success
     return {"policy.pt": keeper.best, "policy-last.pt": actor}, selection
 

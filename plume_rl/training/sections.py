@@ -18,6 +18,7 @@ from plume_rl.config import RangeError, check
 
 __all__ = [
     "COLLECTOR_BACKENDS",
+    "FINALIST_RULES",
     "CollectorConfig",
     "EnvConfig",
     "EvalConfig",
@@ -30,6 +31,13 @@ __all__ = [
 
 #: Values of ``collector.backend`` (:mod:`plume_rl.training.collection`).
 COLLECTOR_BACKENDS: tuple[str, ...] = ("local", "ray")
+
+#: How the finalists' second scoring picks ``policy.pt`` (``eval.finalist_rule``,
+#: :meth:`plume_rl.training.finals.BestByValidation.final_choice`): ``success``, the best finalist success (ties: the
+#: better first score, then the later actor); ``one_se``, the one-standard-error rule (Breiman et al. 1984): of the
+#: finalists whose success lies within one binomial standard error of the best one's, the one with the fewest mean
+#: steps (ties as ``success``).
+FINALIST_RULES: tuple[str, ...] = ("success", "one_se")
 
 
 @dataclass(frozen=True)
@@ -413,6 +421,9 @@ class EvalConfig:
             keeps just the best. Without ``keep_best`` no finalist is scored: ``policy.pt`` is the last actor.
         finalist_episodes: Episodes of that second scoring.
         finalist_seed: Its evaluation seed: episodes disjoint from the test and from the first validation.
+        finalist_rule: How ``policy.pt`` is picked among the finalists (:data:`FINALIST_RULES`):
+            ``success``, the best finalist success; ``one_se``, of those within one binomial standard error of the
+            best success, the one with the fewest mean steps (the one-standard-error rule).
         average_decay: DDPG recipes: ``d > 0`` keeps an exponential moving average of the actor's weights over the
             RL updates (:class:`~plume_rl.training.finals.WeightAverage`, ``1 / (1 − d)`` updates), scores it beside
             the actor at every intermediate evaluation (a ``keep_best`` candidate too) and saves it as
@@ -429,6 +440,7 @@ class EvalConfig:
     finalists: int = 1
     finalist_episodes: int = 1000
     finalist_seed: int = 2
+    finalist_rule: str = "success"
     average_decay: float = 0.0
 
     def __post_init__(self) -> None:
@@ -439,6 +451,7 @@ class EvalConfig:
         check("num_envs", self.num_envs, gt=0)
         check("finalists", self.finalists, gt=0)
         check("finalist_episodes", self.finalist_episodes, gt=0)
+        check("finalist_rule", self.finalist_rule, one_of=FINALIST_RULES)
         for name in ("seed", "validation_seed", "finalist_seed"):
             check(name, getattr(self, name), ge=0, lt=1 << 20)
         if self.validation_seed == self.seed:
