@@ -1,0 +1,99 @@
+"""Each finalist rule (``eval.finalist_rule``) applied to finished runs, without retraining: its choice and test score.
+
+Usage::
+
+    python benchmarks/finalist_rules.py runs/quality_bars/bars/runs/lstm_ddpg_supervised/seed*/lstm_ddpg_supervised
+    python benchmarks/finalist_rules.py RUN --rules one_se --threads 1
+
+The rule acts only after training, on the actors the keeper holds and the finalist episodes, so a run's last
+checkpoint (which holds the keeper's state: the kept actors and their validation scores) gives its outcome under any
+rule exactly: the keeper is rebuilt with the run's own validation settings (its saved config), loaded from the
+checkpoint, its :meth:`~plume_rl.training.finals.BestByValidation.final_choice` called with each rule on the run's
+finalist episodes, and the chosen actor scored on the run's test episodes. With the rule the run itself used, the
+figures are the run's own ``eval/summary.json`` ones (printed beside them as ``run``). It prints one JSON line per run
+and rule: the finalists' rows, the chosen finalist (by arrival), its test success and mean steps. The finalists'
+evaluations make the cost: ``eval.finalists`` evaluations of ``eval.finalist_episodes`` episodes per rule, plus one
+test; about a minute per rule and run for the supervised recipe.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from plume_rl.evaluation import evaluate
+from plume_rl.policies.policy_file import load_policy
+from plume_rl.policies.registry import PolicySpec
+from plume_rl.runs.checkpoint import Checkpointer
+from plume_rl.training.finals import BestByValidation
+from plume_rl.training.recipe import load_recipe
+from plume_rl.training.sections import FINALIST_RULES
+from plume_rl.transforms import stack_kwargs
+
+
+def rule_outcomes(run_dir: Path, rules: list[str]) -> list[dict]:
+    """Every rule's choice among ``run_dir``'s finalists and that actor's test figures."""
+    cfg = load_recipe(str(run_dir))
+    state = Checkpointer(run_dir).load_last()
+    if state is None or "keeper" not in state.get("modules", {}):
+        raise FileNotFoundError(f"{run_dir}: no checkpoint with a keeper (eval.keep_best) to read the finalists from")
+    actor, _, _ = load_policy(run_dir / "policy.pt")
+    stack = stack_kwargs(cfg.env.history, cfg.env.window, cfg.env.extra_features)
+    validation = dict(
+        history=cfg.env.history,
+        window=cfg.env.window,
+        extra_features=cfg.env.extra_features,
+        scenario=cfg.scenario,
+        episodes=cfg.eval.interim_episodes,
+        seed=cfg.eval.validation_seed,
+        num_envs=cfg.eval.num_envs,
+        overrides=cfg.env.overrides,
+    )
+    own = json.loads((run_dir / "eval" / "summary.json").read_text())["summary"]
+    out = []
+    for rule in rules:
+        keeper = BestByValidation(actor, finalists=cfg.eval.finalists, **validation)
+        keeper.load_state_dict(state["modules"]["keeper"])
+        rows = keeper.final_choice(rule, episodes=cfg.eval.finalist_episodes, seed=cfg.eval.finalist_seed)
+        chosen = keeper.best
+        arrival = sorted(int(o) for o in keeper.order if int(o) >= 0).index(int(keeper.order[int(keeper.chosen)]))
+        spec = PolicySpec(f"{cfg.name}:{rule}", stack, lambda _env, a=chosen: a)
+        test = evaluate(
+            spec, cfg.scenario, episodes=cfg.eval.episodes, seed=cfg.eval.seed, num_envs=cfg.eval.num_envs,
+            overrides=dict(cfg.env.overrides),
+        ).summary  # fmt: skip
+        out.append(
+            {
+                "run": str(run_dir),
+                "rule": rule,
+                "run_rule": cfg.eval.finalist_rule,
+                "finalists": rows,
+                "chosen": arrival,
+                "success": test["success_rate"],
+                "steps": round(test["mean_steps"], 3),
+                "lost": int(test["lost"]),
+                "out": int(test["out"]),
+                "run_success": own["success_rate"],
+                "run_steps": round(own["mean_steps"], 3),
+            }
+        )
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("runs", nargs="+", type=Path, help="finished run folders (with checkpoints/ and eval/)")
+    parser.add_argument("--rules", nargs="+", default=list(FINALIST_RULES), choices=FINALIST_RULES)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (evaluations are env-bound)")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    for run in args.runs:
+        for row in rule_outcomes(run, args.rules):
+            print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
