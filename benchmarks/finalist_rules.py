@@ -24,14 +24,11 @@ from pathlib import Path
 
 import torch
 
-from plume_rl.evaluation import evaluate
 from plume_rl.policies.policy_file import load_policy
-from plume_rl.policies.registry import PolicySpec
 from plume_rl.runs.checkpoint import Checkpointer
-from plume_rl.training.finals import BestByValidation
+from plume_rl.training.finals import BestByValidation, validation_summary
 from plume_rl.training.recipe import load_recipe
 from plume_rl.training.sections import FINALIST_RULES
-from plume_rl.transforms import stack_kwargs
 
 
 def rule_outcomes(run_dir: Path, rules: list[str]) -> list[dict]:
@@ -41,7 +38,6 @@ def rule_outcomes(run_dir: Path, rules: list[str]) -> list[dict]:
     if state is None or "keeper" not in state.get("modules", {}):
         raise FileNotFoundError(f"{run_dir}: no checkpoint with a keeper (eval.keep_best) to read the finalists from")
     actor, _, _ = load_policy(run_dir / "policy.pt")
-    stack = stack_kwargs(cfg.env.history, cfg.env.window, cfg.env.extra_features)
     validation = dict(
         history=cfg.env.history,
         window=cfg.env.window,
@@ -58,13 +54,9 @@ def rule_outcomes(run_dir: Path, rules: list[str]) -> list[dict]:
         keeper = BestByValidation(actor, finalists=cfg.eval.finalists, **validation)
         keeper.load_state_dict(state["modules"]["keeper"])
         rows = keeper.final_choice(rule, episodes=cfg.eval.finalist_episodes, seed=cfg.eval.finalist_seed)
-        chosen = keeper.best
         arrival = sorted(int(o) for o in keeper.order if int(o) >= 0).index(int(keeper.order[int(keeper.chosen)]))
-        spec = PolicySpec(f"{cfg.name}:{rule}", stack, lambda _env, a=chosen: a)
-        test = evaluate(
-            spec, cfg.scenario, episodes=cfg.eval.episodes, seed=cfg.eval.seed, num_envs=cfg.eval.num_envs,
-            overrides=dict(cfg.env.overrides),
-        ).summary  # fmt: skip
+        # the chosen actor on the run's test episodes (a report of the choice, never an input to it)
+        test = validation_summary(keeper.best, **{**validation, "episodes": cfg.eval.episodes, "seed": cfg.eval.seed})
         out.append(
             {
                 "run": str(run_dir),
