@@ -38,16 +38,7 @@ def rule_outcomes(run_dir: Path, rules: list[str]) -> list[dict]:
     if state is None or "keeper" not in state.get("modules", {}):
         raise FileNotFoundError(f"{run_dir}: no checkpoint with a keeper (eval.keep_best) to read the finalists from")
     actor, _, _ = load_policy(run_dir / "policy.pt")
-    validation = dict(
-        history=cfg.env.history,
-        window=cfg.env.window,
-        extra_features=cfg.env.extra_features,
-        scenario=cfg.scenario,
-        episodes=cfg.eval.interim_episodes,
-        seed=cfg.eval.validation_seed,
-        num_envs=cfg.eval.num_envs,
-        overrides=cfg.env.overrides,
-    )
+    validation = {**cfg.validation_settings(), "device": "cpu"}  # the run's, on the CPU its policy loads to
     own = json.loads((run_dir / "eval" / "summary.json").read_text())["summary"]
     out = []
     for rule in rules:

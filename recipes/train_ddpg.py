@@ -181,15 +181,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
     keeper = BestByValidation(  # validation episodes: the final test episodes stay unseen
         actor,
         finalists=cfg.eval.finalists,
-        history=cfg.env.history,
-        window=cfg.env.window,
-        extra_features=cfg.env.extra_features,
-        scenario=cfg.scenario,
-        episodes=cfg.eval.interim_episodes,
-        seed=cfg.eval.validation_seed,
-        num_envs=cfg.eval.num_envs,
-        device=cfg.device,
-        overrides=cfg.env.overrides,
+        **cfg.validation_settings(),
     )
     # the actor's weight average (eval.average_decay): a candidate of its own at every validation
     average = WeightAverage(actor, cfg.eval.average_decay) if cfg.eval.average_decay > 0 else None

@@ -112,15 +112,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
     keeper = BestByValidation(  # validation episodes: the final test episodes stay unseen
         actor,
         finalists=cfg.eval.finalists,
-        history=cfg.env.history,
-        window=cfg.env.window,
-        extra_features=cfg.env.extra_features,
-        scenario=cfg.scenario,
-        episodes=cfg.eval.interim_episodes,
-        seed=cfg.eval.validation_seed,
-        num_envs=cfg.eval.num_envs,
-        device=cfg.device,
-        overrides=cfg.env.overrides,
+        **cfg.validation_settings(),
     )
     modules = {"actor": actor, "value": value, "optim": optim, "keeper": keeper}
     generators = base_env.generators  # a scenario mixture has one per scenario

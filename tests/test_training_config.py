@@ -77,6 +77,23 @@ def test_training_rewards_merge_into_the_training_env_only():
     assert load_recipe("lstm_ddpg").env.training_overrides() == {}
 
 
+def test_validation_settings_are_the_validation_episodes_under_the_evaluations_rewards():
+    cfg = load_recipe(
+        "lstm_ddpg",
+        [
+            "env.overrides.reward.lost=-50",
+            "env.train_reward.detection=0",
+            "eval.interim_episodes=50",
+            "eval.num_envs=25",
+        ],
+    )
+    v = cfg.validation_settings()
+    assert v["overrides"] == {"reward": {"lost": -50}}  # never the training env's train_reward
+    assert (v["episodes"], v["seed"], v["num_envs"]) == (50, cfg.eval.validation_seed, 25)
+    assert v["seed"] != cfg.eval.seed  # the test episodes stay unseen
+    assert (v["history"], v["extra_features"], v["scenario"]) == (8, ("detection_offset",), "paper")
+
+
 def test_every_algorithm_takes_the_action_frame_and_a_bad_one_is_named():
     for recipe in ("ddpg", "lstm_ddpg", "ppo", "lstm_ppo"):
         assert load_recipe(recipe, ["model.frame=upflow"]).model.frame == "upflow"

@@ -107,6 +107,25 @@ class RecipeConfig:
         """Whether the recipe trains LSTM networks."""
         return self.algorithm.startswith("lstm_")
 
+    def validation_settings(self) -> dict[str, Any]:
+        """The validation episodes' settings, as :class:`~plume_rl.training.finals.BestByValidation` takes them.
+
+        The policy's observation stack, the scenario with its own overrides (never the training env's
+        ``env.train_reward``), and ``eval.interim_episodes`` episodes of ``eval.validation_seed`` at ``eval.num_envs``
+        vehicles per wave: episodes disjoint from the final test's, so choosing by them never looks at the test.
+        """
+        return {
+            "history": self.env.history,
+            "window": self.env.window,
+            "extra_features": self.env.extra_features,
+            "scenario": self.scenario,
+            "episodes": self.eval.interim_episodes,
+            "seed": self.eval.validation_seed,
+            "num_envs": self.eval.num_envs,
+            "device": self.device,
+            "overrides": self.env.overrides,
+        }
+
     def demos_path(self) -> Path | None:
         """The demonstration folder, resolved (``None`` when ``pretrain.demos`` is unset)."""
         if self.pretrain.demos is None:
