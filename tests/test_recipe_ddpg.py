@@ -319,6 +319,25 @@ def test_fused_plume_loops_run_in_training_only(tmp_path, monkeypatch):
     assert all("fused" not in o.get("plume", {}) for _, o in evaluated)
 
 
+def test_fused_validation_keeps_the_test_on_the_protocols_kernels(tmp_path, monkeypatch):
+    evaluated = []  # (seed, scenario overrides) of every evaluation
+    real_evaluate = plume_rl.training.finals.evaluate
+
+    def recording(*args, seed, overrides=None, **kwargs):
+        evaluated.append((seed, overrides))
+        return real_evaluate(*args, seed=seed, overrides=overrides, **kwargs)
+
+    monkeypatch.setattr(plume_rl.training.finals, "evaluate", recording)
+    over = [*TINY, "scenario=paper", "eval.every_frames=128", "eval.interim_episodes=8", "eval.keep_best=true"]
+    over += ["eval.finalists=2", "eval.finalist_episodes=6", "eval.fused=true"]
+    run_dir, summary = train("ddpg", over, root=tmp_path)
+    _outputs_ok(run_dir)
+    # two validations and two finalists on the fused plume (seeds 1 and 2), then the test (seed 0) on the scenario's
+    assert [s for s, _ in evaluated] == [1, 1, 2, 2, 0]
+    assert [bool(o.get("plume", {}).get("fused")) for _, o in evaluated] == [True] * 4 + [False]
+    assert len(summary["training"]["finalists"]) == 2
+
+
 def test_extra_features_reach_the_training_env_demonstrations_policy_file_and_evaluation(tmp_path, buffers):
     over = [*TINY, "env.history=2", "env.extra_features=[ever_detected]", "eval.interim_episodes=4"]
     over += ["eval.every_frames=128", "eval.keep_best=true", "pretrain.episodes=4", "pretrain.num_envs=4"]

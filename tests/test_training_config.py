@@ -175,6 +175,18 @@ def test_fused_plume_loops_are_for_the_training_env_only(monkeypatch):
         load_recipe("lstm_ddpg", ["env.fused=true"])
 
 
+def test_fused_validation_plumes_leave_the_test_episodes_alone(monkeypatch):
+    cfg = load_recipe("lstm_ddpg", ["eval.fused=true", "env.overrides.plume.spin_up=20"])
+    assert cfg.validation_settings()["overrides"] == {"plume": {"spin_up": 20, "fused": True}}  # and the finalists
+    assert cfg.env.overrides == {"plume": {"spin_up": 20}}  # the final evaluation: the protocol's test episodes
+    assert cfg.env.training_overrides() == {"plume": {"spin_up": 20}}  # and the training env
+    import plume_rl.physics.fused
+
+    monkeypatch.setattr(plume_rl.physics.fused, "AVAILABLE", False)
+    with pytest.raises(ConfigError, match=r"'eval.fused'.*needs Numba"):
+        load_recipe("lstm_ddpg", ["eval.fused=true"])
+
+
 @pytest.mark.parametrize("recipe", available_recipes())
 def test_a_run_folder_loads_back_as_its_recipe(tmp_path, recipe):
     from plume_rl.runs import save_config

@@ -86,6 +86,9 @@ def test_update_matches_the_plain_reference_bit_for_bit():
     actor, critic = mlp_actor(OBS, hidden=(32, 32)), q_critic(OBS, head=(32, 32))
     kwargs = dict(gamma=0.9, tau=0.25, lr_actor=1e-3, lr_critic=1e-3, policy_noise=0.0, actor_every=1)
     fast, plain = TD3Learner(actor, critic, **kwargs), TD3Learner(copy.deepcopy(actor), copy.deepcopy(critic), **kwargs)
+    # the reference's Adam loops over the parameters (torch's default on the CPU); the learner's is multi-tensor
+    plain.opt_actor = torch.optim.Adam(plain.actor.parameters(), lr=1e-3, foreach=False)
+    plain.opt_critic = torch.optim.Adam(plain.critic.parameters(), lr=1e-3, foreach=False)
     for _ in range(5):
         batch, _ = _bandit_batch(64, g)
         fast.update(batch.clone())
@@ -148,7 +151,7 @@ def test_behaviour_cloning_gathers_only_what_the_actor_reads_and_steps_as_on_the
     data.set("junk", torch.randn(len(data), 64))  # e.g. the critic's stored states: nothing the actor reads
     data.set(("next", "observation"), torch.randn(len(data), OBS))
     reference = copy.deepcopy(actor)
-    opt = torch.optim.Adam(reference.parameters(), lr=1e-3)
+    opt = torch.optim.Adam(reference.parameters(), lr=1e-3, foreach=False)  # the cloner's is multi-tensor
     padded = pad_episodes(data)
     cloning = BehaviourCloning(actor, data, recurrent=True, batch_size=2, lr=1e-3)
     assert set(cloning.demos.keys(True, True)) == {"observation", "is_init", "action", TRAJ_KEY, MASK_KEY}

@@ -37,7 +37,7 @@ class BehaviourCloning:
         present = set(demos.keys(True, True))
         demos = demos.select(*(k for k in dict.fromkeys([*actor.in_keys, "action", TRAJ_KEY]) if k in present))
         self.demos = pad_episodes(demos) if recurrent else demos
-        self.optimizer = torch.optim.Adam(actor.parameters(), lr=lr)
+        self.optimizer = torch.optim.Adam(actor.parameters(), lr=lr, foreach=True)  # the default's numbers, faster
 
     def step(self, labelled: TensorDictBase | None = None) -> float:
         """One step on a batch of demonstrations (plus ``labelled`` data, cloned against the expert's labels)."""

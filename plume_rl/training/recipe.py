@@ -111,9 +111,13 @@ class RecipeConfig:
         """The validation episodes' settings, as :class:`~plume_rl.training.finals.BestByValidation` takes them.
 
         The policy's observation stack, the scenario with its own overrides (never the training env's
-        ``env.train_reward``), and ``eval.interim_episodes`` episodes of ``eval.validation_seed`` at ``eval.num_envs``
-        vehicles per wave: episodes disjoint from the final test's, so choosing by them never looks at the test.
+        ``env.train_reward``; with ``eval.fused`` the plume as the fused loops), and ``eval.interim_episodes`` episodes
+        of ``eval.validation_seed`` at ``eval.num_envs`` vehicles per wave: episodes disjoint from the final test's, so
+        choosing by them never looks at the test.
         """
+        overrides = dict(self.env.overrides)
+        if self.eval.fused:
+            overrides["plume"] = {**dict(overrides.get("plume", {})), "fused": True}
         return {
             "history": self.env.history,
             "window": self.env.window,
@@ -123,7 +127,7 @@ class RecipeConfig:
             "seed": self.eval.validation_seed,
             "num_envs": self.eval.num_envs,
             "device": self.device,
-            "overrides": self.env.overrides,
+            "overrides": overrides,
         }
 
     def demos_path(self) -> Path | None:

@@ -428,6 +428,10 @@ class EvalConfig:
             RL updates (:class:`~plume_rl.training.finals.WeightAverage`, ``1 / (1 − d)`` updates), scores it beside
             the actor at every intermediate evaluation (a ``keep_best`` candidate too) and saves it as
             ``policy-average.pt``; 0: none.
+        fused: Run the validation and finalist episodes' plumes as the fused Numba loops (``plume.fused``, the
+            ``fast`` extra; on a Farrell flow): the same statistics from another random stream, ~2.5x faster at
+            ``num_envs`` = 100. The final evaluation keeps the scenario's own kernels: its episodes stay the
+            protocol's test episodes, comparable with every other policy's.
     """
 
     episodes: int = 1000
@@ -442,9 +446,15 @@ class EvalConfig:
     finalist_seed: int = 2
     finalist_rule: str = "success"
     average_decay: float = 0.0
+    fused: bool = False
 
     def __post_init__(self) -> None:
         check("episodes", self.episodes, gt=0)
+        if self.fused:
+            from plume_rl.physics import fused
+
+            if not fused.AVAILABLE:
+                raise RangeError('fused: true needs Numba: pip install "plume-rl[fast]"', "fused")
         check("average_decay", self.average_decay, ge=0, lt=1)
         check("every_frames", self.every_frames, ge=0)
         check("interim_episodes", self.interim_episodes, gt=0)
