@@ -212,6 +212,7 @@ def bench(recipe: str, repeats: int, collect_frames: int, train_frames: int, ove
         noise_clip=o.noise_clip,
         actor_every=o.actor_every,
         recurrent=cfg.recurrent,
+        fused_adam=o.fused_adam,
     )
     seq = cfg.replay.slice_len if cfg.recurrent else None
     rb = make_replay_buffer(collect_frames + 1, None, slice_len=seq, pad=True)

@@ -108,6 +108,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         noise_clip=o.noise_clip,
         actor_every=o.actor_every,
         recurrent=cfg.recurrent,
+        fused_adam=o.fused_adam,
     )
 
     # ---- Replay: transitions (MLP) or padded slices (LSTM); expert data in a buffer of its own, mixed into batches

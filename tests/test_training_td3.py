@@ -100,6 +100,24 @@ def test_update_matches_the_plain_reference_bit_for_bit():
     assert any(not torch.equal(a, b) for a, b in moved)  # the targets trail the networks
 
 
+def test_fused_adam_matches_the_default_to_rounding():
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(4)
+    actor, critic = mlp_actor(OBS, hidden=(32, 32)), q_critic(OBS, head=(32, 32), num_q=2)
+    kwargs = dict(gamma=0.9, tau=0.25, lr_actor=1e-3, lr_critic=1e-3, policy_noise=0.0, actor_every=1)
+    fused = TD3Learner(actor, critic, fused_adam=True, **kwargs)
+    default = TD3Learner(copy.deepcopy(actor), copy.deepcopy(critic), **kwargs)
+    assert fused.opt_critic.defaults["fused"] and fused.opt_actor.defaults["fused"]
+    assert default.opt_critic.defaults["foreach"] and not default.opt_critic.defaults["fused"]
+    for _ in range(5):
+        batch, _ = _bandit_batch(64, g)
+        fused.update(batch.clone())
+        default.update(batch.clone())
+    pairs = list(zip(fused.state_dict().values(), default.state_dict().values(), strict=True))
+    assert all(torch.allclose(a.float(), b.float(), atol=1e-5) for a, b in pairs)
+    assert any(not torch.equal(a, b) for a, b in pairs)  # another rounding: a run with it is another draw
+
+
 def test_td_target_is_the_clipped_double_q_and_ends_at_termination():
     torch.manual_seed(0)
     actor, critic = mlp_actor(OBS, hidden=(16,)), q_critic(OBS, head=(16,), num_q=2)

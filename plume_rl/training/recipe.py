@@ -153,6 +153,7 @@ _DDPG_ONLY = (
     "optim.actor_every",
     "optim.policy_noise",
     "optim.noise_clip",
+    "optim.fused_adam",
     "collector.init_random_frames",
     "collector.overlap",  # PPO learns on-policy: an overlapped batch would come from older weights
     "replay",

@@ -189,6 +189,9 @@ class OptimConfig:
         actor_every: DDPG: critic updates per actor update (TD3's delayed policy updates; 1: DDPG).
         policy_noise: DDPG: std (rad) of the target-policy smoothing noise (TD3; 0: DDPG).
         noise_clip: DDPG: clip of that noise (rad).
+        fused_adam: DDPG: both Adam optimisers as torch's fused CPU kernel (one pass over all the parameters):
+            ~1 ms less per update of the LSTM recipes than the default multi-tensor Adam, whose numbers it matches
+            only to rounding (~1e-7 per step), so a run with it is another draw.
         clip_epsilon: PPO clip ``ε``.
         gae_lambda: PPO GAE ``λ``.
         entropy_coef: PPO entropy bonus.
@@ -209,6 +212,7 @@ class OptimConfig:
     actor_every: int = 1
     policy_noise: float = 0.0
     noise_clip: float = 0.5
+    fused_adam: bool = False
     clip_epsilon: float = 0.2
     gae_lambda: float = 0.95
     entropy_coef: float = 1e-3

@@ -61,6 +61,8 @@ class TD3Learner(nn.Module):
         noise_clip: Clip of that noise (rad).
         actor_every: Critic updates per actor update (TD3's delayed policy updates).
         recurrent: Batches are ``[B, T]`` slices (LSTM networks) rather than ``[N]`` transitions.
+        fused_adam: Both optimisers as torch's fused Adam kernel (faster; the default multi-tensor Adam's numbers
+            only to rounding).
     """
 
     def __init__(
@@ -77,6 +79,7 @@ class TD3Learner(nn.Module):
         noise_clip: float = 0.5,
         actor_every: int = 2,
         recurrent: bool = False,
+        fused_adam: bool = False,
     ) -> None:
         super().__init__()
         if not 0 < gamma <= 1 or not 0 < tau <= 1:
@@ -94,8 +97,9 @@ class TD3Learner(nn.Module):
         self._target_params = [*self.target_actor.parameters(), *self.target_critic.parameters()]
         # foreach: one multi-tensor kernel per Adam step instead of a loop over the parameters; the same numbers to
         # the bit as torch's default on the CPU (tested), ~0.5 ms less per update of the LSTM recipes
-        self.opt_actor = torch.optim.Adam(self._actor_params, lr=lr_actor, foreach=True)
-        self.opt_critic = torch.optim.Adam(self._critic_params, lr=lr_critic, foreach=True)
+        kind = {"fused": True} if fused_adam else {"foreach": True}
+        self.opt_actor = torch.optim.Adam(self._actor_params, lr=lr_actor, **kind)
+        self.opt_critic = torch.optim.Adam(self._critic_params, lr=lr_critic, **kind)
         self.register_buffer("updates", torch.zeros((), dtype=torch.long))
 
     # ----------------------------------------------------------------------------------------------- state
