@@ -138,3 +138,21 @@ def test_env_with_the_fused_plume_passes_its_specs():
     check_env_specs(env)
     td = env.rollout(5)
     assert td["next", "concentration"].shape == (4, 5, 1)
+
+
+def test_the_fused_loops_leave_torchs_thread_count_alone():
+    # Numba's OpenMP layer sets the calling thread's OpenMP thread count, which torch reads: a one-thread process
+    # (a Ray trial) ran torch on two threads after its first fused step. A fresh process: the layer's start counts too.
+    import subprocess
+    import sys
+
+    code = (
+        "import torch; torch.set_num_threads(1)\n"
+        "from plume_rl.envs import make_env\n"
+        "env = make_env('paper', 4, seed=0, plume={'fused': True, 'spin_up': 5.0})\n"
+        "env.rollout(3); n1 = torch.get_num_threads()\n"
+        "torch.set_num_threads(2); env.rollout(3); n2 = torch.get_num_threads()\n"
+        "print(n1, n2)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=300)
+    assert out.stdout.split() == ["1", "2"]

@@ -84,6 +84,23 @@ def _announce(kernel) -> None:  # noqa: ANN001 - a Numba dispatcher
         )
 
 
+def _on_torch_threads(kernel, *args):  # noqa: ANN001, ANN002, ANN202 - a compiled loop and its arguments
+    """Runs ``kernel(*args)`` on torch's thread count (at most Numba's), and leaves torch's count as it found it.
+
+    Numba's OpenMP layer sets the calling thread's OpenMP thread count before each parallel loop (to its own count,
+    and to all the cores when it starts), and torch reads the same setting: without this, a one-thread process (a Ray
+    trial, ``torch.set_num_threads(1)``) ran torch on two threads after its first fused step, and three such trials
+    on two cores ran ~10x slower. The result does not depend on the thread count (see the module's docstring).
+    """
+    n = torch.get_num_threads()
+    if numba is not None and numba.get_num_threads() != min(n, numba.config.NUMBA_NUM_THREADS):
+        numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    out = kernel(*args)
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+    return out
+
+
 def _inline(fn):  # noqa: ANN001, ANN202 - a helper compiled into the loops that call it, or itself without Numba
     return fn if numba is None else numba.njit(inline="always", cache=True)(fn)
 
@@ -177,7 +194,7 @@ def walk_normals(key: int, plumes: int, slots: int) -> torch.Tensor:
 
     Slots ``N, N + 1, ...`` of a plume are its releases of the step (``n_new`` of them). For tests and statistics.
     """
-    return torch.from_numpy(_normals(np.uint64(key & _MASK64), plumes, slots, _KN, _WN, _FN))
+    return torch.from_numpy(_on_torch_threads(_normals, np.uint64(key & _MASK64), plumes, slots, _KN, _WN, _FN))
 
 
 # ------------------------------------------------------------------------------------------------ the step
@@ -296,7 +313,8 @@ def advance_on_grid_fused(
     """
     f32 = np.float32
     _announce(_advance)
-    out = _advance(
+    out = _on_torch_threads(
+        _advance,
         pos.detach().contiguous().numpy(),
         age.detach().contiguous().numpy(),
         active.detach().contiguous().numpy(),
@@ -368,7 +386,8 @@ def filament_concentration_fused(
         Concentration, shape ``(B, P)``.
     """
     _announce(_concentration)
-    out = _concentration(
+    out = _on_torch_threads(
+        _concentration,
         points.detach().contiguous().numpy(),
         pos.detach().contiguous().numpy(),
         age.detach().contiguous().numpy(),
@@ -416,7 +435,8 @@ def upwind_substep_fused(
     A ``stencil`` for :meth:`~plume_rl.physics.flow.FarrellFlow.step_with`; returns a new tensor.
     """
     _announce(_upwind)
-    out = _upwind(
+    out = _on_torch_threads(
+        _upwind,
         uv.detach().contiguous().numpy(),
         boundary.detach().contiguous().numpy(),
         np.float32(ax),
