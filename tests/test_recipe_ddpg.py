@@ -320,12 +320,24 @@ def test_fused_plume_loops_run_in_training_only(tmp_path, monkeypatch):
 
 
 def test_fused_validation_keeps_the_test_on_the_protocols_kernels(tmp_path, monkeypatch):
-    evaluated = []  # (seed, scenario overrides) of every evaluation
+    import plume_rl.physics.fused as fused
+
+    calls = []  # fused filament steps
+    real_advance = fused.advance_on_grid_fused
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real_advance(*args, **kwargs)
+
+    monkeypatch.setattr(fused, "advance_on_grid_fused", counting)
+    evaluated = []  # (seed, scenario overrides, fused steps it ran) of every evaluation
     real_evaluate = plume_rl.training.finals.evaluate
 
     def recording(*args, seed, overrides=None, **kwargs):
-        evaluated.append((seed, overrides))
-        return real_evaluate(*args, seed=seed, overrides=overrides, **kwargs)
+        before = len(calls)
+        report = real_evaluate(*args, seed=seed, overrides=overrides, **kwargs)
+        evaluated.append((seed, overrides, len(calls) - before))
+        return report
 
     monkeypatch.setattr(plume_rl.training.finals, "evaluate", recording)
     over = [*TINY, "scenario=paper", "eval.every_frames=128", "eval.interim_episodes=8", "eval.keep_best=true"]
@@ -333,8 +345,10 @@ def test_fused_validation_keeps_the_test_on_the_protocols_kernels(tmp_path, monk
     run_dir, summary = train("ddpg", over, root=tmp_path)
     _outputs_ok(run_dir)
     # two validations and two finalists on the fused plume (seeds 1 and 2), then the test (seed 0) on the scenario's
-    assert [s for s, _ in evaluated] == [1, 1, 2, 2, 0]
-    assert [bool(o.get("plume", {}).get("fused")) for _, o in evaluated] == [True] * 4 + [False]
+    assert [s for s, _, _ in evaluated] == [1, 1, 2, 2, 0]
+    assert [bool(o.get("plume", {}).get("fused")) for _, o, _ in evaluated] == [True] * 4 + [False]
+    assert all(n > 0 for _, _, n in evaluated[:4]) and evaluated[4][2] == 0  # the loops ran where they were asked
+    assert len(calls) == sum(n for _, _, n in evaluated)  # and nowhere else: the training env is the scenario's
     assert len(summary["training"]["finalists"]) == 2
 
 

@@ -40,6 +40,15 @@ COLLECTOR_BACKENDS: tuple[str, ...] = ("local", "ray")
 FINALIST_RULES: tuple[str, ...] = ("success", "one_se")
 
 
+def _check_fused(fused: bool) -> None:
+    """``fused: true`` (the env's or the evaluations' plume as the fused loops) needs Numba, the ``fast`` extra."""
+    if fused:
+        from plume_rl.physics import fused as loops  # here: loading a recipe (e.g. for --help) does not load torch
+
+        if not loops.AVAILABLE:
+            raise RangeError('fused: true needs Numba: pip install "plume-rl[fast]"', "fused")
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     """The training env.
@@ -81,11 +90,7 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         check("num_envs", self.num_envs, gt=0)
-        if self.fused:
-            from plume_rl.physics import fused
-
-            if not fused.AVAILABLE:
-                raise RangeError('fused: true needs Numba: pip install "plume-rl[fast]"', "fused")
+        _check_fused(self.fused)
         if len(self.scenarios) == 1:
             raise RangeError(f"scenarios: give two or more (or none), got {list(self.scenarios)}", "scenarios")
         check("vehicles_per_plume", self.vehicles_per_plume, gt=0)
@@ -454,11 +459,7 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         check("episodes", self.episodes, gt=0)
-        if self.fused:
-            from plume_rl.physics import fused
-
-            if not fused.AVAILABLE:
-                raise RangeError('fused: true needs Numba: pip install "plume-rl[fast]"', "fused")
+        _check_fused(self.fused)
         check("average_decay", self.average_decay, ge=0, lt=1)
         check("every_frames", self.every_frames, ge=0)
         check("interim_episodes", self.interim_episodes, gt=0)
