@@ -438,7 +438,7 @@ class EvalConfig:
             the actor at every intermediate evaluation (a ``keep_best`` candidate too) and saves it as
             ``policy-average.pt``; 0: none.
         fused: Run the validation and finalist episodes' plumes as the fused Numba loops (``plume.fused``, the
-            ``fast`` extra; on a Farrell flow): the same statistics from another random stream, ~2.4x faster at
+            ``fast`` extra; on a Farrell flow): the same statistics from another random stream, 2.2-2.4x faster at
             ``num_envs`` = 100. The final evaluation keeps the scenario's own kernels: its episodes stay the
             protocol's test episodes, comparable with every other policy's.
     """
