@@ -93,8 +93,8 @@ def _on_torch_threads(kernel, *args):  # noqa: ANN001, ANN002, ANN202 - a compil
     on two cores ran ~10x slower. The result does not depend on the thread count (see the module's docstring).
     """
     n = torch.get_num_threads()
-    if numba is not None and numba.get_num_threads() != min(n, numba.config.NUMBA_NUM_THREADS):
-        numba.set_num_threads(max(1, min(n, numba.config.NUMBA_NUM_THREADS)))
+    if numba is not None and numba.get_num_threads() != (m := min(n, numba.config.NUMBA_NUM_THREADS)):
+        numba.set_num_threads(m)
     out = kernel(*args)
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)

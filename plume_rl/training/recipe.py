@@ -28,6 +28,7 @@ from plume_rl.training.sections import (
     OptimConfig,
     PretrainConfig,
     ReplayConfig,
+    with_fused_plume,
 )
 
 __all__ = [
@@ -115,9 +116,7 @@ class RecipeConfig:
         of ``eval.validation_seed`` at ``eval.num_envs`` vehicles per wave: episodes disjoint from the final test's, so
         choosing by them never looks at the test.
         """
-        overrides = dict(self.env.overrides)
-        if self.eval.fused:
-            overrides["plume"] = {**dict(overrides.get("plume", {})), "fused": True}
+        overrides = with_fused_plume(self.env.overrides) if self.eval.fused else dict(self.env.overrides)
         return {
             "history": self.env.history,
             "window": self.env.window,

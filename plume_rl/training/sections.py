@@ -27,6 +27,7 @@ __all__ = [
     "OptimConfig",
     "PretrainConfig",
     "ReplayConfig",
+    "with_fused_plume",
 ]
 
 #: Values of ``collector.backend`` (:mod:`plume_rl.training.collection`).
@@ -47,6 +48,11 @@ def _check_fused(fused: bool) -> None:
 
         if not loops.AVAILABLE:
             raise RangeError('fused: true needs Numba: pip install "plume-rl[fast]"', "fused")
+
+
+def with_fused_plume(overrides: dict[str, Any]) -> dict[str, Any]:
+    """Scenario ``overrides`` with the plume as the fused loops (``plume.fused``), its other plume values kept."""
+    return {**overrides, "plume": {**dict(overrides.get("plume", {})), "fused": True}}
 
 
 @dataclass(frozen=True)
@@ -125,9 +131,7 @@ class EnvConfig:
             out["vehicles_per_plume"] = self.vehicles_per_plume
         if self.train_reward:
             out["reward"] = {**dict(out.get("reward", {})), **self.train_reward}
-        if self.fused:
-            out["plume"] = {**dict(out.get("plume", {})), "fused": True}
-        return out
+        return with_fused_plume(out) if self.fused else out
 
 
 @dataclass(frozen=True)
