@@ -250,69 +250,6 @@ def test_recurrent_losses_ignore_padded_steps():
     torch.testing.assert_close(masked_bc_loss(actor, td, recurrent=True), masked_bc_loss(actor, other, recurrent=True))
 
 
-def _padded_slices(b: int, t: int, g: torch.Generator) -> TensorDict:
-    """Slices as the sampler pads them: row 0's one real step starts an episode, its flags repeated over the padding."""
-    td = TensorDict(
-        {
-            "observation": torch.randn(b, t, OBS, generator=g),
-            "action": torch.rand(b, t, 1, generator=g) * 2 - 1,
-            "is_init": torch.zeros(b, t, 1, dtype=torch.bool),
-            TRAJ_KEY: torch.arange(b).unsqueeze(-1).expand(b, t).clone(),
-            "next": {
-                "observation": torch.randn(b, t, OBS, generator=g),
-                "reward": torch.randn(b, t, 1, generator=g),
-                "terminated": torch.zeros(b, t, 1, dtype=torch.bool),
-            },
-        },
-        [b, t],
-    )
-    for key, layers in (("actor_rec", 1), ("critic_rec", 1)):
-        for part in ("h", "c"):
-            td.set((key, part), torch.randn(b, t, layers, 8, generator=g))
-            td.set(("next", key, part), torch.randn(b, t, layers, 8, generator=g))
-    td["is_init"][:, 0] = True
-    td["is_init"][0] = True  # the padding repeats the real step's is_init
-    mask = torch.ones(b, t, dtype=torch.bool)
-    mask[0, 1:] = False
-    td.set(MASK_KEY, mask)
-    return td
-
-
-def test_padded_resets_are_skipped_and_the_update_stays_the_same_to_the_bit(monkeypatch):
-    from plume_rl.modules.lstm import _SelectedLSTM
-
-    class Piecewise(TD3Learner):  # the reference: every reset honoured, padded ones too (the piecewise unroll)
-        def _current(self, batch):
-            return dict(batch.items(include_nested=True, leaves_only=True))
-
-    pieces = {"n": 0}
-    unroll_pieces = _SelectedLSTM._unroll_pieces
-
-    def counting(self, *args):
-        pieces["n"] += 1
-        return unroll_pieces(self, *args)
-
-    monkeypatch.setattr(_SelectedLSTM, "_unroll_pieces", counting)
-    torch.manual_seed(0)
-    g = torch.Generator().manual_seed(5)
-    actor = lstm_actor(OBS, hidden_size=8, num_layers=1, head=(16,))
-    critic = q_critic(OBS, recurrent=True, hidden_size=8, head=(16,), num_q=2)
-    kwargs = dict(gamma=0.9, tau=0.1, lr_actor=1e-3, lr_critic=1e-3, recurrent=True, actor_every=1)
-    fast = TD3Learner(actor, critic, **kwargs)
-    ref = Piecewise(copy.deepcopy(actor), copy.deepcopy(critic), **kwargs)
-    batches = [_padded_slices(6, 8, g) for _ in range(4)]
-    for batch in batches:
-        torch.manual_seed(1)
-        fast.update(batch.clone())
-    assert pieces["n"] == 0  # one plain unroll per network
-    for batch in batches:
-        torch.manual_seed(1)
-        ref.update(batch.clone())
-    assert pieces["n"] > 0
-    for (name, a), b in zip(fast.state_dict().items(), ref.state_dict().values(), strict=True):
-        assert torch.equal(a, b), name
-
-
 def test_expert_labeller_writes_the_experts_heading_and_leaves_the_action():
     env = standard_transforms(make_env("paper", 4, seed=0))
     labeller = ExpertLabeller(SurgeCastPolicy(env))

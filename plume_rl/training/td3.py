@@ -149,25 +149,10 @@ class TD3Learner(nn.Module):
         discount = batch.get(DISCOUNT_KEY, None)  # n-step transitions carry their own γ^m
         return reward + (self.gamma if discount is None else discount) * (1.0 - terminated) * q_next
 
-    def _current(self, batch: TensorDictBase) -> Entries:
-        """The batch's entries, with no reset at a padded step.
-
-        A slice shorter than ``T`` is padded by repeating its last real step, flags included, so a slice whose one
-        real step starts an episode carries ``is_init`` at every padded step too. Those resets would send the whole
-        batch's LSTMs through their piecewise unroll (a piece per padded step). The padded steps are masked out of
-        every loss and the LSTMs are causal, so clearing them leaves the real steps' numbers as they were (tested
-        to the bit) at the cost of one plain unroll.
-        """
-        cur = entries_of(batch)
-        init, real = cur.get("is_init"), cur.get(MASK_KEY)
-        if self.recurrent and init is not None and real is not None:
-            cur["is_init"] = init & real.reshape(init.shape)
-        return cur
-
     def critic_loss(self, batch: TensorDictBase, mask: torch.Tensor) -> tuple[torch.Tensor, Entries]:
         """The TD loss of every head at the data action; also returns the entries with the critic's embedding."""
         y = self.td_target(batch)
-        cur = self._current(batch)
+        cur = entries_of(batch)
         self.critic.embed_entries(cur, batch.shape, recurrent=self.recurrent)
         qs = self.critic.q_entries(cur, batch.shape)
         losses = [masked_mean(nn.functional.smooth_l1_loss(q, y, reduction="none"), mask) for q in qs]
