@@ -19,7 +19,9 @@ side, the cores shared among them (say so beside the times); ``--address`` runs 
 The bars, each checked on every seed (not on the mean):
 
 1. ``ddpg`` ≥ 97.24 %, ``lstm_ddpg`` ≥ 98.03 %, ``lstm_ddpg_supervised`` ≥ 98.81 % success (Table I);
-2. ``lstm_ddpg_supervised``: fewer mean steps than surge/cast at equal or better success;
+2. ``lstm_ddpg_supervised``: fewer mean steps than surge/cast at equal or better success; beside it, each seed
+   against surge/cast episode by episode (:func:`plume_rl.evaluation.paired_comparison`: the episodes only one
+   of the two found, McNemar's exact p-value on them, the paired steps difference with its 95 % interval);
 3. convergence: the episodes until the 100-episode moving training success first reaches 95 %
    (:func:`plume_rl.evaluation.episodes_to_success`) against the paper's convergent episodes (330 supervised, 183
    LSTM-DDPG, 413 DDPG). The paper's "convergent episode" is where its training curve levels off; ours is the first
@@ -130,17 +132,21 @@ def main() -> None:
         print(json.dumps(x), flush=True)
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": {}}, indent=1))
 
-    from plume_rl.evaluation import evaluate
+    from plume_rl.evaluation import evaluate, paired_comparison, read_episodes
 
     base = {}
     for name in args.baselines:
-        s = evaluate(name, "paper", episodes=args.episodes, num_envs=eval_envs).summary
+        rep = evaluate(name, "paper", episodes=args.episodes, num_envs=eval_envs)
+        s = rep.summary
         base[name] = {
             "success": s["success_rate"],
             "steps": s["mean_steps"],
             "found_steps": s["mean_steps_found"],
             "num_envs": eval_envs,
         }
+        if name == "surge-cast":  # every run against it, episode by episode (the same test episodes)
+            for x in results:
+                x["against_surge_cast"] = paired_comparison(read_episodes(Path(x["run_dir"]) / "eval"), rep.records)
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": base}, indent=1))
     report(results, base)
 
@@ -184,6 +190,14 @@ def report(results: list[dict], base: dict[str, dict]) -> None:
             f"2. supervised: fewer steps than surge/cast ({b['steps']:.1f}) at >= its success ({b['success']:.2%}) "
             f"on every seed: {'PASS' if ok else 'MISS'}"
         )
+        for x in by["lstm_ddpg_supervised"]:
+            if c := x.get("against_surge_cast"):  # the same episodes, paired: what the two success rates rest on
+                print(
+                    f"   seed {x['seed']}: found only by it / only by surge/cast {c['found_only_a']:.0f} / "
+                    f"{c['found_only_b']:.0f} (McNemar exact p = {c['mcnemar_p']:.3g}), steps "
+                    f"{c['steps_difference']:+.2f} [{c['steps_difference_ci_low']:+.2f}, "
+                    f"{c['steps_difference_ci_high']:+.2f}] (95 %)"
+                )
     for r, paper in PAPER_CONVERGENCE.items():
         if r in by:
             reach = [x["episodes_to_95"] for x in by[r]]

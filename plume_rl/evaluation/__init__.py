@@ -6,7 +6,10 @@
 - :mod:`plume_rl.evaluation.protocol`: :func:`prepare_evaluation`, :func:`evaluate`, :func:`compare`.
 - :mod:`plume_rl.evaluation.metrics`: :func:`summarize`, :func:`wilson_interval`, :func:`binomial_standard_error`,
   convergence of a training log.
-- :mod:`plume_rl.evaluation.report`: :class:`EvaluationReport`, :func:`write_report`, :func:`markdown_table`.
+- :mod:`plume_rl.evaluation.report`: :class:`EvaluationReport`, :func:`write_report`, :func:`read_episodes`,
+  :func:`markdown_table`.
+- :mod:`plume_rl.evaluation.paired`: two policies on the same episodes: :func:`paired_comparison` (McNemar's exact
+  test, the paired steps difference), :func:`paired_table`.
 
 **Metrics** (:func:`summarize`): Table I's minimum / maximum / average episode reward (undiscounted return), average
 steps and reward per step (average reward / average steps), the success rate with a Wilson 95 % interval, the
@@ -24,8 +27,9 @@ from plume_rl.evaluation.metrics import (
     summarize,
     wilson_interval,
 )
+from plume_rl.evaluation.paired import mcnemar_exact_p, paired_comparison, paired_table
 from plume_rl.evaluation.protocol import EpisodeObserver, Evaluation, evaluate, prepare_evaluation
-from plume_rl.evaluation.report import EvaluationReport, default_out_dir, markdown_table, write_report
+from plume_rl.evaluation.report import EvaluationReport, default_out_dir, markdown_table, read_episodes, write_report
 from plume_rl.evaluation.rollout import EpisodeRecord, finished_rows, rollout_steps, run_episodes
 from plume_rl.evaluation.seeds import EVAL_SEED_OFFSET, check_training_seed, evaluation_seed
 from plume_rl.runs.logs import TrainingLog, read_training_log
@@ -47,8 +51,12 @@ __all__ = [
     "evaluation_seed",
     "finished_rows",
     "markdown_table",
+    "mcnemar_exact_p",
     "moving_average",
+    "paired_comparison",
+    "paired_table",
     "prepare_evaluation",
+    "read_episodes",
     "read_training_log",
     "rollout_steps",
     "run_episodes",

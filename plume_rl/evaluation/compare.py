@@ -19,6 +19,7 @@ from typing import Any
 
 from plume_rl.envs.scenario import Scenario, load_scenario
 from plume_rl.evaluation.metrics import convergence_from_log
+from plume_rl.evaluation.paired import paired_table
 from plume_rl.evaluation.protocol import EpisodeObserver, Evaluation, prepare_evaluation
 from plume_rl.evaluation.report import EvaluationReport, default_out_dir, markdown_table, write_report
 from plume_rl.files import atomic_write_text, safe_name
@@ -94,6 +95,8 @@ class Comparison:
                 on_report(report, d)
             reports.append(report)
         table = markdown_table(reports)
+        if len(reports) > 1:  # the same episodes: each policy against the first, episode by episode
+            table += "\n" + paired_table(reports)
         if self.out is not None and len(reports) > 1:
             atomic_write_text(self.out / TABLE_FILE, table, overwrite=False)
         return reports, table

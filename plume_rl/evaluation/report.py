@@ -21,7 +21,7 @@ from plume_rl.evaluation.rollout import EpisodeRecord
 from plume_rl.evaluation.seeds import evaluation_seed
 from plume_rl.files import atomic_directory, safe_name
 
-__all__ = ["EvaluationReport", "default_out_dir", "markdown_table", "write_report"]
+__all__ = ["EvaluationReport", "default_out_dir", "markdown_table", "read_episodes", "write_report"]
 
 _NAN = float("nan")
 
@@ -123,6 +123,46 @@ def _episodes_csv(records: Sequence[EpisodeRecord]) -> str:
         d = asdict(r)
         w.writerow([repr(d[k]) if isinstance(d[k], float) else d[k] for k in order])
     return buf.getvalue()
+
+
+#: The integer columns of ``episodes.csv``; ``outcome`` is text and the rest are floats.
+_INT_COLUMNS = ("index", "wave", "row", "steps")
+
+
+def read_episodes(path: str | os.PathLike) -> tuple[EpisodeRecord, ...]:
+    """The episodes of an ``episodes.csv`` that :func:`write_report` wrote (an evaluation's, a run's ``eval/``).
+
+    Args:
+        path: The file, or the report folder holding it.
+
+    Returns:
+        The records, in the file's order.
+
+    Raises:
+        FileNotFoundError: If there is no such file.
+        ValueError: If a column is missing or a value is not a number or an outcome, naming the file, line and column.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "episodes.csv"
+    names = [f.name for f in fields(EpisodeRecord)]
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [n for n in names if n not in (reader.fieldnames or [])]
+        if missing:
+            raise ValueError(f"{path}: not an evaluation's episodes.csv, missing column(s) {missing}")
+        out = []
+        for line, row in enumerate(reader, start=2):
+            if row["outcome"] not in OUTCOMES:
+                raise ValueError(f"{path}, line {line}: outcome {row['outcome']!r} is not one of {list(OUTCOMES)}")
+            values: dict[str, Any] = {"outcome": row["outcome"]}
+            for n in (n for n in names if n != "outcome"):
+                try:
+                    values[n] = int(row[n]) if n in _INT_COLUMNS else float(row[n])
+                except ValueError:
+                    raise ValueError(f"{path}, line {line}: column {n!r} holds {row[n]!r}, not a number") from None
+            out.append(EpisodeRecord(**values))
+    return tuple(out)
 
 
 def write_report(report: EvaluationReport, out_dir: str | os.PathLike) -> Path:
