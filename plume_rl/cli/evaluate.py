@@ -151,7 +151,9 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
         ],
         help="evaluate policies on fixed episodes and print Table I's metrics side by side",
         description="Evaluates each POLICY on the same fixed episodes (see docs/evaluation.md), prints a Markdown "
-        "table with one column per policy, and writes summary.json and episodes.csv per policy.",
+        "table with one column per policy (and, with several, each against the first episode by episode: the "
+        "episodes only one found, McNemar's exact p, the paired steps difference), and writes summary.json and "
+        "episodes.csv per policy.",
     )
     ev.add_argument(
         "policies",

@@ -83,7 +83,8 @@ class Comparison:
             on_report: Called with each report and its folder once it is written.
 
         Returns:
-            The reports, and the Markdown table with one column per policy.
+            The reports, and the Markdown table with one column per policy; with several policies, each one against
+            the first episode by episode below it (:func:`~plume_rl.evaluation.paired.paired_table`).
         """
         reports = []
         for i, (ev, d, c) in enumerate(zip(self.evaluations, self.out_dirs, self.convergence, strict=True)):
