@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 from pathlib import Path
 
@@ -146,7 +147,8 @@ def main() -> None:
         }
         if name == "surge-cast":  # every run against it, episode by episode (the same test episodes)
             for x in results:
-                x["against_surge_cast"] = paired_comparison(read_episodes(Path(x["run_dir"]) / "eval"), rep.records)
+                c = paired_comparison(read_episodes(Path(x["run_dir"]) / "eval"), rep.records)
+                x["against_surge_cast"] = {k: None if math.isnan(v) else v for k, v in c.items()}  # strict JSON
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": base}, indent=1))
     report(results, base)
 
@@ -159,8 +161,9 @@ def report(results: list[dict], base: dict[str, dict]) -> None:
         wall = f"{x['wall_s'] / 60:.1f}" if x.get("wall_s") else "/"
         fps = f" ({x['frames_per_s']:.0f}/s)" if x.get("frames_per_s") else ""
         stop = " (time cap)" if x.get("stopped_by") == "time cap" else ""
+        found = "/" if x.get("found_steps") is None else f"{x['found_steps']:.1f}"  # None: no episode found
         print(
-            f"| {x['recipe']} | {x['seed']} | {x['success']:.2%} | {x['steps']:.1f} | {x['found_steps']:.1f} |"
+            f"| {x['recipe']} | {x['seed']} | {x['success']:.2%} | {x['steps']:.1f} | {found} |"
             f" {x['episodes_to_95'] or 'never'} | {x.get('frames')}{fps}{stop} | {wall} |"
         )
     recipes = list(dict.fromkeys(x["recipe"] for x in results))
