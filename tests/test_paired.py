@@ -110,6 +110,9 @@ def test_read_episodes_names_the_file_line_and_column(tmp_path):
     (tmp_path / "bad.csv").write_text("\n".join([lines[0], lines[1], ",".join(bad)]) + "\n")
     with pytest.raises(ValueError, match=r"bad.csv, line 3: column 'steps' holds 'many', not a number"):
         read_episodes(tmp_path / "bad.csv")
+    (tmp_path / "short.csv").write_text("\n".join([lines[0], ",".join(lines[1].split(",")[:5])]) + "\n")
+    with pytest.raises(ValueError, match=r"short.csv, line 2: column '\w+' holds None, not a number"):
+        read_episodes(tmp_path / "short.csv")
     with pytest.raises(FileNotFoundError):
         read_episodes(tmp_path / "none.csv")
 

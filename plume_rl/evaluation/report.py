@@ -159,7 +159,7 @@ def read_episodes(path: str | os.PathLike) -> tuple[EpisodeRecord, ...]:
             for n in (n for n in names if n != "outcome"):
                 try:
                     values[n] = int(row[n]) if n in _INT_COLUMNS else float(row[n])
-                except ValueError:
+                except (TypeError, ValueError):  # TypeError: a short line leaves the column None
                     raise ValueError(f"{path}, line {line}: column {n!r} holds {row[n]!r}, not a number") from None
             out.append(EpisodeRecord(**values))
     return tuple(out)
