@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 from pathlib import Path
 
@@ -133,6 +132,7 @@ def main() -> None:
         print(json.dumps(x), flush=True)
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": {}}, indent=1))
 
+    from plume_rl.config import to_jsonable
     from plume_rl.evaluation import evaluate, paired_comparison, read_episodes
 
     base = {}
@@ -148,7 +148,7 @@ def main() -> None:
         if name == "surge-cast":  # every run against it, episode by episode (the same test episodes)
             for x in results:
                 c = paired_comparison(read_episodes(Path(x["run_dir"]) / "eval"), rep.records)
-                x["against_surge_cast"] = {k: None if math.isnan(v) else v for k, v in c.items()}  # strict JSON
+                x["against_surge_cast"] = to_jsonable(c, finite=True)  # strict JSON: NaN as null
     (out / "results.json").write_text(json.dumps({"runs": results, "baselines": base}, indent=1))
     report(results, base)
 

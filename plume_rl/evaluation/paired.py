@@ -13,13 +13,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+from plume_rl.evaluation.metrics import _Z95
 from plume_rl.evaluation.report import EvaluationReport
 from plume_rl.evaluation.rollout import EpisodeRecord
 
 __all__ = ["mcnemar_exact_p", "paired_comparison", "paired_table"]
 
-#: Two-sided 95 % standard-normal quantile.
-_Z95: float = 1.959963984540054
 #: What must agree for two records to be the same episode.
 _SAME_EPISODE = ("index", "start_x", "start_y", "source_x", "source_y")
 
