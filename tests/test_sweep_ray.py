@@ -95,9 +95,28 @@ def _sweep_cli(*args):
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
 
 
+def _kill_session(sid):
+    """SIGKILLs every process of session ``sid``: the driver, Ray's services and its trial workers."""
+    for _ in range(10):  # again, for any process started while the others were being killed
+        found = 0
+        for entry in os.listdir("/proc"):
+            try:
+                if entry.isdigit() and os.getsid(int(entry)) == sid:
+                    os.kill(int(entry), signal.SIGKILL)
+                    found += 1
+            except (ProcessLookupError, PermissionError):
+                pass
+        if not found:
+            return
+        time.sleep(0.2)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="finds the sweep's processes through /proc")
 def test_a_driver_killed_mid_sweep_resumes_without_rerunning_finished_trials(tmp_path):
     out = tmp_path / "sweep"
-    # a short trial and a long one, side by side: the driver is killed once the short one has finished
+    # a short trial and a long one, side by side: the sweep is killed once the short one has finished. With only the
+    # driver killed, CI once found the long trial finished at the resume (it was not at the kill): a trial worker
+    # outlived its driver. So the driver goes down with every process of its session, as when its job is killed
     driver = _sweep_cli("ddpg", *TINY, "--grid", "collector.total_frames=128,4096", "--out", str(out))
     short = out / "runs" / "collector.total_frames_128" / "seed0"
     long_ = out / "runs" / "collector.total_frames_4096" / "seed0"
@@ -106,11 +125,11 @@ def test_a_driver_killed_mid_sweep_resumes_without_rerunning_finished_trials(tmp
         assert driver.poll() is None, driver.stdout.read().decode()
         assert time.monotonic() < deadline, "the short trial did not finish in time"
         time.sleep(0.5)
-    os.kill(driver.pid, signal.SIGKILL)
+    _kill_session(driver.pid)  # the driver was started in a session of its own
     driver.wait()
+    time.sleep(3)  # nothing of that sweep is left to finish the long trial
     assert finished_run(long_) is None  # the long trial was cut off
     kept = _mtimes(finished_run(short))
-    time.sleep(3)  # Ray's own processes notice that their driver is gone
     resumed = _sweep_cli("--resume", str(out))
     log = resumed.communicate(timeout=300)[0].decode()
     assert resumed.returncode == 0, log
