@@ -2,6 +2,9 @@
 
 import csv
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -13,7 +16,7 @@ from plume_rl.cli import main
 from plume_rl.demos import TRAJ_KEY
 from plume_rl.envs import load_scenario
 from plume_rl.evaluation import evaluate, read_training_log
-from plume_rl.runs import Checkpointer
+from plume_rl.runs import Checkpointer, RunDirBusy
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.training.losses import circular_distance
 from plume_rl.training.replay import DISCOUNT_KEY, make_replay_buffer
@@ -218,6 +221,15 @@ class _Killed(RuntimeError):
     pass
 
 
+_HOLDER = """
+import sys, time
+from plume_rl.runs import hold_run_dir
+with hold_run_dir(sys.argv[1]):
+    print("held", flush=True)
+    time.sleep(120)
+"""
+
+
 def test_resume_after_a_kill_continues_the_run(tmp_path, monkeypatch):
     real = plume_rl.training.collection.Collector
 
@@ -236,6 +248,17 @@ def test_resume_after_a_kill_continues_the_run(tmp_path, monkeypatch):
     assert Checkpointer(run_dir).last_step() == 192 and not (run_dir / "policy.pt").exists()
     episodes_before = len(read_training_log(run_dir / "episodes.csv").success)
     monkeypatch.setattr(plume_rl.training.collection, "Collector", real)
+    if os.name == "posix":  # a training still writing there (here: a process holding the folder) is refused first
+        holder = subprocess.Popen(
+            [sys.executable, "-c", _HOLDER, str(run_dir)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        )
+        assert holder.stdout.readline().strip() == b"held"
+        before = {p: p.stat().st_mtime_ns for p in run_dir.rglob("*") if p.is_file()}
+        with pytest.raises(RunDirBusy, match=rf"pid {holder.pid}"):
+            train(resume=run_dir)
+        assert {p: p.stat().st_mtime_ns for p in run_dir.rglob("*") if p.is_file()} == before
+        holder.kill()  # SIGKILL: the kernel releases its lock
+        holder.wait()
     run_dir2, _ = train(resume=run_dir)
     assert run_dir2 == run_dir
     state = Checkpointer(run_dir).load_last()

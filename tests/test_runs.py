@@ -1,4 +1,5 @@
 import csv
+import os
 import random
 import threading
 
@@ -13,11 +14,14 @@ from plume_rl.config import ConfigError
 from plume_rl.evaluation import read_training_log
 from plume_rl.files import default_file_mode
 from plume_rl.runs import (
+    LOCK_FILE,
     Checkpointer,
     MetricLogger,
     ProgressBar,
+    RunDirBusy,
     create_run_dir,
     finished_episodes,
+    hold_run_dir,
     load_config,
     load_replay_buffer,
     open_run_dir,
@@ -59,6 +63,27 @@ def test_open_run_dir(tmp_path):
         open_run_dir(d)
     save_config(d, {"a": 1})
     assert open_run_dir(d) == d
+
+
+@pytest.mark.skipif(os.name != "posix", reason="the lock is fcntl's")
+def test_a_held_run_dir_is_refused_to_a_second_holder_and_free_again_after(tmp_path):
+    d = create_run_dir("r", root=tmp_path)
+    with hold_run_dir(d) as held:
+        assert held == d
+        note = (d / LOCK_FILE).read_text()
+        assert f"pid {os.getpid()}" in note
+        with pytest.raises(RunDirBusy, match=rf"{d}.*pid {os.getpid()}"):  # another open of the file: refused
+            with hold_run_dir(d):
+                pass
+        assert (d / LOCK_FILE).read_text() == note  # the refusal changed nothing
+    with hold_run_dir(d):  # released at the end of the block, or by an error in it
+        with pytest.raises(RunDirBusy):
+            with hold_run_dir(d):
+                pass
+    with pytest.raises(ValueError), hold_run_dir(d):
+        raise ValueError("the training failed")
+    with hold_run_dir(d):
+        pass
 
 
 def test_config_save_and_refuse_overwrite(tmp_path):

@@ -1,6 +1,7 @@
 """Training-run infrastructure: the run folder and its config, checkpoints, logs and the progress bar.
 
-- :mod:`plume_rl.runs.dirs`: :func:`create_run_dir`, :func:`open_run_dir`, :func:`save_config`, :func:`load_config`.
+- :mod:`plume_rl.runs.dirs`: :func:`create_run_dir`, :func:`open_run_dir`, :func:`hold_run_dir`, :func:`save_config`,
+  :func:`load_config`.
 - :mod:`plume_rl.runs.checkpoint`: :class:`Checkpointer`, RNG capture, replay-buffer persistence.
 - :mod:`plume_rl.runs.logs`: :class:`MetricLogger`, the episode log (:data:`EPISODE_COLUMNS`, :func:`finished_episodes`,
   :func:`read_training_log`).
@@ -18,7 +19,16 @@ from plume_rl.runs.checkpoint import (
     save_replay_buffer,
     set_rng_state,
 )
-from plume_rl.runs.dirs import CONFIG_FILE, create_run_dir, load_config, open_run_dir, save_config
+from plume_rl.runs.dirs import (
+    CONFIG_FILE,
+    LOCK_FILE,
+    RunDirBusy,
+    create_run_dir,
+    hold_run_dir,
+    load_config,
+    open_run_dir,
+    save_config,
+)
 from plume_rl.runs.logs import (
     EPISODE_COLUMNS,
     METRIC_NAMESPACES,
@@ -35,13 +45,16 @@ __all__ = [
     "CHECKPOINT_VERSION",
     "CONFIG_FILE",
     "EPISODE_COLUMNS",
+    "LOCK_FILE",
     "METRIC_NAMESPACES",
     "Checkpointer",
     "MetricLogger",
     "ProgressBar",
+    "RunDirBusy",
     "TrainingLog",
     "create_run_dir",
     "finished_episodes",
+    "hold_run_dir",
     "load_config",
     "load_replay_buffer",
     "open_run_dir",

@@ -8,6 +8,7 @@ A training run lives in one folder (:func:`create_run_dir`, by default ``runs/tr
     metrics.csv          plume_rl.runs.logs.MetricLogger.log
     episodes.csv         plume_rl.runs.logs.MetricLogger.log_episodes, read by plume_rl.runs.logs.read_training_log
     tb/                  TensorBoard events
+    run.lock             held by the training that writes there (hold_run_dir)
 
 A ``config.yaml`` is never replaced: saving the same config again (on resume) is a no-op, saving another is an error.
 """
@@ -15,19 +16,45 @@ A ``config.yaml`` is never replaced: saving the same config again (on resume) is
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+import socket
+import time
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+try:
+    import fcntl
+except ImportError:  # Windows: no advisory locks through fcntl; hold_run_dir then holds nothing
+    fcntl = None  # type: ignore[assignment]
 
 import yaml
 
 from plume_rl.config import ConfigError, to_jsonable
 from plume_rl.files import atomic_write_text, safe_name
 
-__all__ = ["CONFIG_FILE", "create_run_dir", "load_config", "open_run_dir", "save_config"]
+__all__ = [
+    "CONFIG_FILE",
+    "LOCK_FILE",
+    "RunDirBusy",
+    "create_run_dir",
+    "hold_run_dir",
+    "load_config",
+    "open_run_dir",
+    "save_config",
+]
 
 #: The resolved config of a run, in its folder.
 CONFIG_FILE = "config.yaml"
+#: The lock a training holds on its run folder while it writes there (:func:`hold_run_dir`).
+LOCK_FILE = "run.lock"
+
+
+class RunDirBusy(ValueError):
+    """A run folder is held by another training (a second writer would mix its files with the first's).
+
+    A ValueError, like the package's other refusals of what it was given, so that the CLI reports it in one line.
+    """
 
 
 def create_run_dir(name: str, root: str | os.PathLike = "runs/train") -> Path:
@@ -75,6 +102,48 @@ def open_run_dir(path: str | os.PathLike) -> Path:
     if not (path / CONFIG_FILE).is_file():
         raise FileNotFoundError(f"{path} is not a training run: it has no {CONFIG_FILE}")
     return path
+
+
+@contextmanager
+def hold_run_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """Holds the run folder ``path`` for one training: a second training of the same folder is refused meanwhile.
+
+    The lock is the kernel's (``flock`` on ``path/run.lock``), so it goes with the process however that ends, even
+    killed with SIGKILL: a later resume never finds a stale lock. It guards against two writers of one folder, such
+    as ``plume-rl train --resume DIR`` started twice, or a sweep resumed while a trial of the killed one still runs.
+    ``run.lock`` holds a note of its holder (host, process id, start time), which the refusal quotes; it is the one
+    file plume-rl writes in place, since a lock must stay the same file. Where ``fcntl`` is missing (Windows) it
+    holds nothing.
+
+    Args:
+        path: The run folder (it must exist).
+
+    Yields:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        RunDirBusy: If another process holds the folder; nothing in it has changed.
+    """
+    path = Path(path)
+    if fcntl is None:
+        yield path
+        return
+    lock = path / LOCK_FILE
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = lock.read_text(encoding="utf-8", errors="replace").strip() or "another process"
+            raise RunDirBusy(
+                f"{path} is held by another training ({holder}); wait for it to end, or stop it, then try again"
+            ) from None
+        note = f"host {socket.gethostname()}, pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}"
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, note.encode() + b"\n", 0)
+        yield path
+    finally:
+        os.close(fd)  # closing the last descriptor releases the lock
 
 
 def _first_difference(a: Any, b: Any, prefix: str = "") -> str:

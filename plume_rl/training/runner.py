@@ -68,9 +68,12 @@ def train(
     Returns:
         ``(run_dir, summary)``: the run folder and the final evaluation's summary; its ``training`` entry (frames,
         wall time, frames/s) is also written to ``RUN_DIR/training.json``.
+
+    Raises:
+        plume_rl.runs.RunDirBusy: If ``resume`` names a folder another training holds
+            (:func:`plume_rl.runs.hold_run_dir`); nothing in it has changed.
     """
-    from plume_rl.files import atomic_write_text
-    from plume_rl.runs import create_run_dir, load_config, open_run_dir, save_config
+    from plume_rl.runs import create_run_dir, hold_run_dir, load_config, open_run_dir, save_config
 
     check("rerun_episodes", rerun_episodes, ge=0, integer=True)
     if resume is not None:
@@ -83,13 +86,22 @@ def train(
 
             check_rrd_path(run_dir / RERUN_FILE)
         script = load_script(cfg.algorithm)
-        summary = script.main(cfg, run_dir, resume=True)
+        with hold_run_dir(run_dir):  # a second training of this folder is refused meanwhile
+            summary = _finish(script.main(cfg, run_dir, resume=True), cfg, run_dir, rerun_episodes)
     else:
         cfg = load_recipe(recipe if recipe is not None else "lstm_ddpg_supervised", overrides)
         script = load_script(cfg.algorithm)
         run_dir = create_run_dir(cfg.name, root)
-        save_config(run_dir, to_dict(cfg))
-        summary = script.main(cfg, run_dir, resume=False)
+        with hold_run_dir(run_dir):
+            save_config(run_dir, to_dict(cfg))
+            summary = _finish(script.main(cfg, run_dir, resume=False), cfg, run_dir, rerun_episodes)
+    return run_dir, summary
+
+
+def _finish(summary: dict[str, Any], cfg: RecipeConfig, run_dir: Path, rerun_episodes: int) -> dict[str, Any]:
+    """The rerun recording, if asked for, then ``training.json``: the last file, which says the run has finished."""
+    from plume_rl.files import atomic_write_text
+
     if rerun_episodes:
         from plume_rl.viz.rerun_log import record_episodes
 
@@ -103,4 +115,4 @@ def train(
         )
     # last: a run folder with this file has finished (the sweeps' engine never runs it again)
     atomic_write_text(run_dir / TRAINING_FILE, json.dumps(summary.get("training") or {}, indent=1) + "\n")
-    return run_dir, summary
+    return summary
