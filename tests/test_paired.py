@@ -11,6 +11,8 @@ import torch
 from plume_rl.cli import main
 from plume_rl.evaluation import (
     EpisodeRecord,
+    EvaluationReport,
+    discordant_episodes,
     evaluate,
     mcnemar_exact_p,
     paired_comparison,
@@ -32,6 +34,11 @@ def _single_thread():
 
 def ep(i: int, outcome: str, steps: int) -> EpisodeRecord:
     return EpisodeRecord(outcome, steps, 0.0, index=i, source_x=0.0, source_y=0.0, start_x=float(i), start_y=1.0)
+
+
+def _report(policy: str, records: list[EpisodeRecord]) -> EvaluationReport:
+    """A report of hand-made ``records``: paired_table reads only the name and the records."""
+    return EvaluationReport(policy, SCENARIO, 0, len(records), len(records), tuple(records), 0.0, 0, 1)
 
 
 def test_mcnemar_exact_p_is_the_two_sided_binomial_tail_of_the_discordant_episodes():
@@ -62,6 +69,14 @@ def test_paired_comparison_counts_the_discordant_episodes_and_pairs_the_steps():
     flipped = paired_comparison(b, a)
     assert flipped["success_difference"] == -c["success_difference"]
     assert flipped["steps_difference"] == pytest.approx(-mean)
+    # which episodes those are, for plume-rl record --episode-ids; in the table, listed up to 12 of each
+    assert discordant_episodes(a, b) == ([1], []) and discordant_episodes(b, a) == ([], [1])
+    many = [ep(i, "found", 10) for i in range(14)]
+    none = [ep(i, "lost", 10) for i in range(14)]
+    assert discordant_episodes(many, none) == (list(range(14)), [])
+    table = paired_table([_report("none", none), _report("many", many)])  # many against none
+    assert "| Episodes found only by it | 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, … (14 in all) |" in table
+    assert "| Episodes found only by none | / |" in table
 
 
 def test_paired_comparison_refuses_other_episodes_naming_the_first():
@@ -69,8 +84,9 @@ def test_paired_comparison_refuses_other_episodes_naming_the_first():
     with pytest.raises(ValueError, match="same episodes, got 2 and 1"):
         paired_comparison(a, a[:1])
     moved = [a[0], dataclasses.replace(a[1], start_x=7.5)]
-    with pytest.raises(ValueError, match=r"episode 1 is not the same episode.*start_x"):
-        paired_comparison(a, moved)
+    for compare in (paired_comparison, discordant_episodes):
+        with pytest.raises(ValueError, match=r"episode 1 is not the same episode.*start_x"):
+            compare(a, moved)
 
 
 def test_evaluations_on_the_same_episodes_pair_and_read_back(tmp_path):

@@ -71,6 +71,36 @@ def test_policies_without_maps_log_no_maps_and_recorded_episodes_are_the_evaluat
     assert summary.episodes == tuple((r.outcome, r.steps) for r in plain.records)
 
 
+def test_named_episodes_of_later_waves_are_recorded_under_their_own_index_as_the_evaluation_ran_them(tmp_path):
+    # episodes 1 and 7 of an evaluation at 3 vehicles per wave: row 1 of wave 0 and row 1 of wave 2
+    out = tmp_path / "ids.rrd"
+    summary = record_episodes("surge-cast", "paper", out=out, episode_ids=[7, 1], num_envs=3, overrides=SHORT)
+    plain = prepare_evaluation("surge-cast", "paper", episodes=9, num_envs=3, overrides=SHORT).run()
+    assert summary.indices == (1, 7)
+    assert summary.episodes == tuple((plain.records[i].outcome, plain.records[i].steps) for i in (1, 7))
+    rows, scalars, _ = _read(out)
+    assert sorted({e.split("/")[1] for e in rows if e.startswith("/episode")}) == ["episode_001", "episode_007"]
+    for i in (1, 7):
+        p, steps = episode_path(i), plain.records[i].steps
+        assert rows[f"{p}/world/map/vehicle"] == steps + 1  # its own episode's frames, no other row's
+        assert len(scalars[f"{p}/metrics/reward"]) == steps
+        assert sum(scalars[f"{p}/metrics/reward"]) == pytest.approx(plain.records[i].reward)
+    with rrd_file(tmp_path / "tabs.rrd", episode_ids=[7, 1]) as logger:  # the layout: a tab per named episode
+        prepare_evaluation("surge-cast", "paper", episodes=9, num_envs=3, overrides=SHORT).run(observer=logger)
+    assert [t.name for t in logger.blueprint().root_container.contents] == ["episode 1", "episode 7"]
+    # the index means nothing without the wave size, and a repeated or negative one is refused, before any work
+    for kwargs, match in (
+        ({"episode_ids": [1]}, "need num_envs"),
+        ({"episode_ids": [1, 1], "num_envs": 3}, r"episodes \[1\] more than once"),
+        ({"episode_ids": [-1], "num_envs": 3}, "integers >= 0"),
+        ({"episode_ids": [1], "num_envs": 3, "episodes": 2}, "not both"),
+        ({"num_envs": 3}, "goes with episode_ids"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            record_episodes("surge-cast", "paper", out=tmp_path / "bad.rrd", overrides=SHORT, **kwargs)
+    assert not (tmp_path / "bad.rrd").exists()
+
+
 def test_logging_changes_no_episode(tmp_path):
     """The observer only reads: the same evaluation with and without it gives the same records."""
     kw = {"episodes": 6, "num_envs": 3, "overrides": SHORT}
@@ -113,6 +143,14 @@ def test_record_view_and_evaluate_cli(tmp_path, capsys):
     assert "POLICY" in capsys.readouterr().err
     assert main(["record", "--out", str(tmp_path / "missing" / "b.rrd")]) == 2
     assert "folder" in capsys.readouterr().err
+    # named episodes of the evaluation at a wave size; the index alone is refused
+    ids = ["record", "upflow", "--episode-ids", "5,2", "--set", "max_steps=20", "--out", str(tmp_path / "ids.rrd")]
+    assert main(ids) == 2 and "--num-envs" in capsys.readouterr().err and not (tmp_path / "ids.rrd").exists()
+    assert main([*ids, "--num-envs", "4"]) == 0
+    printed = capsys.readouterr().out
+    assert "2 episodes of 'upflow': 2: " in printed and ", 5: " in printed
+    assert main([*ids[:-1], str(tmp_path / "x.rrd"), "--num-envs", "4", "--episodes", "2"]) == 2
+    assert "not both" in capsys.readouterr().err
     # the plume mode still writes a recorded-plume file
     assert main(["record", "--steps", "2", "--grid", "5", "5", "--out", str(tmp_path / "p.npz")]) == 0
     assert np.load(tmp_path / "p.npz")["c"].shape[1:] == (5, 5)

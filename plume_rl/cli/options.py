@@ -46,6 +46,20 @@ def positive_int(text: str) -> int:
     return value
 
 
+def index_list(text: str) -> list[int]:
+    """An argparse type: comma-separated integers >= 0, e.g. ``64,209,946``."""
+    out = []
+    for part in text.split(","):
+        try:
+            value = int(part)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected indices such as 64,209, got {part.strip()!r}") from None
+        if value < 0:
+            raise argparse.ArgumentTypeError(f"indices must be >= 0, got {value} in {text!r}")
+        out.append(value)
+    return out
+
+
 def positive_float(text: str) -> float:
     """An argparse type: a finite number > 0."""
     try:

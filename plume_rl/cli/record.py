@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from plume_rl.cli.options import (
+    index_list,
     overrides,
     positive_int,
     scenario_options,
@@ -20,8 +21,8 @@ __all__ = ["add_record", "add_view"]
 def _record(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix == ".npz":  # the simulated plume as a recorded-plume file
-        if args.policy is not None or args.episodes is not None:
-            raise ValueError("--out FILE.npz records the plume alone: give no POLICY and no --episodes")
+        if args.policy is not None or args.episodes is not None or args.episode_ids is not None:
+            raise ValueError("--out FILE.npz records the plume alone: give no POLICY, --episodes or --episode-ids")
         from plume_rl.envs.record import record_plume
 
         steps = 300 if args.steps is None else args.steps
@@ -35,16 +36,25 @@ def _record(args: argparse.Namespace) -> int:
         raise ValueError("--steps applies to --out FILE.npz; episodes run until they end")
     from plume_rl.viz.rerun_log import record_episodes
 
+    if args.episode_ids is not None and args.episodes is not None:
+        raise ValueError("give --episodes (the first N) or --episode-ids (those episodes), not both")
+    if (args.episode_ids is None) != (args.num_envs is None):
+        raise ValueError(
+            "--episode-ids and --num-envs go together: an episode's index depends on the vehicles per wave of the "
+            "evaluation that named it (plume-rl evaluate's --num-envs, 100 in the quality bars)"
+        )
     summary = record_episodes(
         args.policy or "dp",
         args.scenario,
         out=out,
-        episodes=10 if args.episodes is None else args.episodes,
+        episodes=None if args.episode_ids is not None else 10 if args.episodes is None else args.episodes,
         seed=args.seed,
         overrides=overrides(args.set),
         flow_grid=(12, 12) if args.grid is None else tuple(args.grid),
+        episode_ids=args.episode_ids,
+        num_envs=args.num_envs,
     )
-    outcomes = ", ".join(f"{o} ({k} steps)" for o, k in summary.episodes)
+    outcomes = ", ".join(f"{i}: {o} ({k} steps)" for i, (o, k) in zip(summary.indices, summary.episodes, strict=True))
     print(f"wrote {summary.path}: {len(summary.episodes)} episodes of '{summary.policy}': {outcomes}")
     print(f"open it with: plume-rl view {summary.path}")
     return 0
@@ -67,6 +77,20 @@ def add_record(sub: argparse._SubParsersAction) -> None:
         "policy", nargs="?", default=None, help=f"{', '.join(POLICY_NAMES)}, a policy file or a run folder"
     )
     rec.add_argument("--episodes", type=positive_int, default=None, help=".rrd: episodes to record (default 10)")
+    rec.add_argument(
+        "--episode-ids",
+        type=index_list,
+        default=None,
+        metavar="I,J,...",
+        help=".rrd: record these episodes of the evaluation (e.g. those plume-rl evaluate A B lists as found by only "
+        "one of them); with --num-envs",
+    )
+    rec.add_argument(
+        "--num-envs",
+        type=positive_int,
+        default=None,
+        help=".rrd: the vehicles per wave the --episode-ids refer to (plume-rl evaluate's --num-envs)",
+    )
     rec.add_argument("--steps", type=positive_int, default=None, help=".npz: env steps to record (default 300)")
     rec.add_argument(
         "--grid",

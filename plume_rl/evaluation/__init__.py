@@ -9,7 +9,7 @@
 - :mod:`plume_rl.evaluation.report`: :class:`EvaluationReport`, :func:`write_report`, :func:`read_episodes`,
   :func:`markdown_table`.
 - :mod:`plume_rl.evaluation.paired`: two policies on the same episodes: :func:`paired_comparison` (McNemar's exact
-  test, the paired steps difference), :func:`paired_table`.
+  test, the paired steps difference), :func:`discordant_episodes`, :func:`paired_table`.
 
 **Metrics** (:func:`summarize`): Table I's minimum / maximum / average episode reward (undiscounted return), average
 steps and reward per step (average reward / average steps), the success rate with a Wilson 95 % interval, the
@@ -27,7 +27,7 @@ from plume_rl.evaluation.metrics import (
     summarize,
     wilson_interval,
 )
-from plume_rl.evaluation.paired import mcnemar_exact_p, paired_comparison, paired_table
+from plume_rl.evaluation.paired import discordant_episodes, mcnemar_exact_p, paired_comparison, paired_table
 from plume_rl.evaluation.protocol import EpisodeObserver, Evaluation, evaluate, prepare_evaluation
 from plume_rl.evaluation.report import EvaluationReport, default_out_dir, markdown_table, read_episodes, write_report
 from plume_rl.evaluation.rollout import EpisodeRecord, finished_rows, rollout_steps, run_episodes
@@ -46,6 +46,7 @@ __all__ = [
     "convergence_from_log",
     "convergent_episode",
     "default_out_dir",
+    "discordant_episodes",
     "episodes_to_success",
     "evaluate",
     "evaluation_seed",

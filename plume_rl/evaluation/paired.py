@@ -17,7 +17,7 @@ from plume_rl.evaluation.metrics import _Z95
 from plume_rl.evaluation.report import EvaluationReport
 from plume_rl.evaluation.rollout import EpisodeRecord
 
-__all__ = ["mcnemar_exact_p", "paired_comparison", "paired_table"]
+__all__ = ["discordant_episodes", "mcnemar_exact_p", "paired_comparison", "paired_table"]
 
 #: What must agree for two records to be the same episode.
 _SAME_EPISODE = ("index", "start_x", "start_y", "source_x", "source_y")
@@ -44,6 +44,48 @@ def mcnemar_exact_p(only_a: int, only_b: int) -> float:
     return min(1.0, 2 * tail / 2**n)
 
 
+def _check_same_episodes(a: Sequence[EpisodeRecord], b: Sequence[EpisodeRecord]) -> None:
+    if len(a) != len(b) or not a:
+        raise ValueError(
+            f"a paired comparison needs the same episodes, got {len(a)} and {len(b)} episodes (and at least one)"
+        )
+    for i, (x, y) in enumerate(zip(a, b, strict=True)):
+        differ = [k for k in _SAME_EPISODE if not _same(getattr(x, k), getattr(y, k))]
+        if differ:
+            raise ValueError(
+                f"episode {i} is not the same episode in both evaluations ({', '.join(differ)} differ: "
+                f"{[getattr(x, k) for k in differ]} against {[getattr(y, k) for k in differ]}); evaluate both with "
+                "the same scenario, evaluation seed, episodes and vehicles per wave"
+            )
+
+
+def discordant_episodes(a: Sequence[EpisodeRecord], b: Sequence[EpisodeRecord]) -> tuple[list[int], list[int]]:
+    """The episodes that tell two policies apart: those only ``a`` found, and those only ``b`` found.
+
+    ``plume-rl record POLICY --episode-ids I,J,... --num-envs B`` records them for the rerun viewer, ``B`` being the
+    vehicles per wave of the evaluations.
+
+    Args:
+        a: The first policy's episodes, in episode order.
+        b: The second policy's, on the same episodes.
+
+    Returns:
+        The two lists of episode indices (``EpisodeRecord.index``), in increasing order.
+
+    Raises:
+        ValueError: As :func:`paired_comparison`, for records of other episodes.
+    """
+    _check_same_episodes(a, b)
+    only_a = [x.index for x, y in zip(a, b, strict=True) if x.outcome == "found" and y.outcome != "found"]
+    only_b = [x.index for x, y in zip(a, b, strict=True) if y.outcome == "found" and x.outcome != "found"]
+    return only_a, only_b
+
+
+def _indices(ids: list[int], most: int = 12) -> str:
+    text = ", ".join(str(i) for i in ids[:most])
+    return "/" if not ids else text + (f", … ({len(ids)} in all)" if len(ids) > most else "")
+
+
 def paired_comparison(a: Sequence[EpisodeRecord], b: Sequence[EpisodeRecord]) -> dict[str, float]:
     """Policy ``a`` against policy ``b`` on the same episodes.
 
@@ -65,18 +107,7 @@ def paired_comparison(a: Sequence[EpisodeRecord], b: Sequence[EpisodeRecord]) ->
         ValueError: If the two lists differ in length or in an episode (its index, start or source), naming the first
             such episode: the evaluations did not run on the same episodes.
     """
-    if len(a) != len(b) or not a:
-        raise ValueError(
-            f"a paired comparison needs the same episodes, got {len(a)} and {len(b)} episodes (and at least one)"
-        )
-    for i, (x, y) in enumerate(zip(a, b, strict=True)):
-        differ = [k for k in _SAME_EPISODE if not _same(getattr(x, k), getattr(y, k))]
-        if differ:
-            raise ValueError(
-                f"episode {i} is not the same episode in both evaluations ({', '.join(differ)} differ: "
-                f"{[getattr(x, k) for k in differ]} against {[getattr(y, k) for k in differ]}); evaluate both with "
-                "the same scenario, evaluation seed, episodes and vehicles per wave"
-            )
+    _check_same_episodes(a, b)
     found = [(x.outcome == "found", y.outcome == "found") for x, y in zip(a, b, strict=True)]
     only_a = sum(fa and not fb for fa, fb in found)
     only_b = sum(fb and not fa for fa, fb in found)
@@ -102,6 +133,9 @@ def paired_comparison(a: Sequence[EpisodeRecord], b: Sequence[EpisodeRecord]) ->
 def paired_table(reports: Sequence[EvaluationReport]) -> str:
     """Each report after the first against the first, as a Markdown table (one column per later report).
 
+    Besides the figures of :func:`paired_comparison`, it lists the episodes found by only one of the two
+    (:func:`discordant_episodes`; the first 12 of each), for ``plume-rl record --episode-ids``.
+
     Args:
         reports: Two or more reports of the same episodes.
 
@@ -114,9 +148,14 @@ def paired_table(reports: Sequence[EvaluationReport]) -> str:
     if len(reports) < 2:
         raise ValueError(f"paired_table needs at least two reports, got {len(reports)}")
     first = reports[0].policy.replace("|", "\\|")
-    cols = [paired_comparison(r.records, reports[0].records) for r in reports[1:]]
+    cols = [
+        {**paired_comparison(r.records, reports[0].records), "ids": discordant_episodes(r.records, reports[0].records)}
+        for r in reports[1:]
+    ]
     rows = [
         (f"Found only by it / only by {first}", lambda c: f"{int(c['found_only_a'])} / {int(c['found_only_b'])}"),
+        ("Episodes found only by it", lambda c: _indices(c["ids"][0])),
+        (f"Episodes found only by {first}", lambda c: _indices(c["ids"][1])),
         ("Success difference (points)", lambda c: f"{100 * c['success_difference']:+.1f}"),
         ("McNemar exact p", lambda c: f"{c['mcnemar_p']:.3g}"),
         (

@@ -67,6 +67,18 @@ def episode_path(episode: int) -> str:
     return f"/episode_{episode:03d}"
 
 
+def _episode_ids(ids: Sequence[int]) -> tuple[int, ...]:
+    """``ids`` checked (integers >= 0, at least one, none twice) and sorted."""
+    ids = tuple(ids)
+    bad = [i for i in ids if isinstance(i, bool) or not isinstance(i, int) or i < 0]
+    if not ids or bad:
+        raise ValueError(f"episode_ids must be one or more episode indices (integers >= 0), got {list(ids)}")
+    twice = sorted({i for i in ids if ids.count(i) > 1})
+    if twice:
+        raise ValueError(f"episode_ids names episodes {twice} more than once")
+    return tuple(sorted(ids))
+
+
 def _age_colors(age: np.ndarray, max_age: float) -> np.ndarray:
     """RGB colours ``(N, 3)`` uint8 from yellow (new) to purple (``max_age``), piecewise linear (viridis reversed)."""
     x = np.clip(age / max(max_age, 1e-9), 0.0, 1.0) * (len(_AGE_COLORS) - 1)
@@ -98,12 +110,16 @@ class RerunEpisodeLogger:
     Args:
         recording: Where to log (e.g. ``rr.RecordingStream("plume-rl")`` with ``save`` or ``memory_recording``).
         episodes: Log the first ``episodes`` rows of wave 0 (the evaluation's episodes ``0 … episodes - 1``).
+        episode_ids: Log these episodes of the evaluation instead, in whichever wave they fall (episode ``i`` is row
+            ``i mod B`` of wave ``i // B``, ``B`` the vehicles per wave), each under its own index: for instance
+            the episodes a paired comparison names (:func:`~plume_rl.evaluation.discordant_episodes`).
         flow_grid: ``(nx, ny)`` arrows of the flow field.
         flow_every: Log the flow field every this many steps (it changes slowly).
         max_filaments: At most this many filaments per step (evenly spaced over the live ones).
 
     Raises:
-        ValueError: On a non-positive ``episodes``, ``flow_every`` or ``max_filaments``, or a bad ``flow_grid``.
+        ValueError: On a non-positive ``episodes``, ``flow_every`` or ``max_filaments``, a bad ``flow_grid``, or
+            ``episode_ids`` empty, repeated or negative.
     """
 
     def __init__(
@@ -111,6 +127,7 @@ class RerunEpisodeLogger:
         recording: rr.RecordingStream,
         *,
         episodes: int = 4,
+        episode_ids: Sequence[int] | None = None,
         flow_grid: tuple[int, int] = (12, 12),
         flow_every: int = 5,
         max_filaments: int = 3000,
@@ -121,6 +138,9 @@ class RerunEpisodeLogger:
             raise ValueError(f"flow_grid must be two integers >= 1, got {flow_grid!r}")
         self.rec = recording
         self.episodes = episodes
+        self.episode_ids = None if episode_ids is None else _episode_ids(episode_ids)
+        self.logged: list[int] = []  # the episodes logged so far, in order
+        self._episode: dict[int, int] = {}  # row of the current wave -> its episode
         self.flow_grid = (int(flow_grid[0]), int(flow_grid[1]))
         self.flow_every = flow_every
         self.max_filaments = max_filaments
@@ -131,15 +151,20 @@ class RerunEpisodeLogger:
 
     # ------------------------------------------------------------------ observer hooks
     def on_reset(self, wave: int, env: Any, policy: Any, td: TensorDictBase) -> None:
-        """Logs the static layers and step 0 of the rows to log (wave 0 only)."""
-        if wave != 0:
-            self.rows = []
+        """Logs the static layers and step 0 of this wave's rows to log (if it has any)."""
+        b = env.batch_size[0]
+        if self.episode_ids is None:
+            self._episode = {row: row for row in range(min(self.episodes, b))} if wave == 0 else {}
+        else:
+            self._episode = {i - wave * b: i for i in self.episode_ids if wave * b <= i < (wave + 1) * b}
+        self.rows = list(self._episode)
+        if not self.rows:
             return
+        self.logged += [self._episode[row] for row in self.rows]
         self.policy = policy
         self.base = getattr(env, "base_env", env)
         sc = self.base.scenario
         self.dt, self.max_age = sc.dt, float(getattr(getattr(self.base.model, "params", None), "max_age", 150.0))
-        self.rows = list(range(min(self.episodes, env.batch_size[0])))
         r = sc.rect
         xs = np.linspace(r.x_min, r.x_max, self.flow_grid[0] + 2)[1:-1]
         ys = np.linspace(r.y_min, r.y_max, self.flow_grid[1] + 2)[1:-1]
@@ -153,7 +178,7 @@ class RerunEpisodeLogger:
         region = np.vstack([region, region[:1]])
         rec = self.rec
         for row in self.rows:
-            p = episode_path(row)
+            p = episode_path(self._episode[row])
             rec.log(f"{p}/world/map", rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
             rec.log(
                 f"{p}/world/map/region", rr.LineStrips2D([region], colors=[[128, 128, 128]], radii=0.2), static=True
@@ -188,7 +213,7 @@ class RerunEpisodeLogger:
 
     def on_step(self, wave: int, step: int, td: TensorDictBase, active: torch.Tensor) -> None:
         """Logs step ``step`` (the state after it) of the rows to log that were running during it."""
-        if wave != 0 or not self.rows:
+        if not self.rows:
             return
         act = active.cpu().numpy()[self.rows]
         if not act.any():
@@ -217,7 +242,8 @@ class RerunEpisodeLogger:
         for j, row in enumerate(self.rows):
             if not act[j]:
                 continue
-            p = f"{episode_path(row)}/world/map"
+            e = self._episode[row]
+            p = f"{episode_path(e)}/world/map"
             self._paths[row].append(pos[row])
             rec.log(f"{p}/path", rr.LineStrips2D([np.asarray(self._paths[row])], colors=[[30, 30, 30]], radii=0.25))
             rec.log(f"{p}/vehicle", rr.Points2D([pos[row]], colors=[[0, 90, 200]], radii=0.9))
@@ -243,7 +269,7 @@ class RerunEpisodeLogger:
             if maps is not None:
                 self._log_maps(p, maps, row)
             self._since[row] = 0.0 if det[row] else self._since[row] + (self.dt if step > 0 else 0.0)
-            m = f"{episode_path(row)}/metrics"
+            m = f"{episode_path(e)}/metrics"
             if reward is not None:
                 rec.log(f"{m}/reward", rr.Scalars(float(reward[row])))
             rec.log(f"{m}/concentration", rr.Scalars(float(conc[row])))
@@ -251,7 +277,7 @@ class RerunEpisodeLogger:
             rec.log(f"{m}/time_since_detection", rr.Scalars(self._since[row]))
             if reward is not None and bool(before.get(("next", "done")).reshape(-1)[row]):
                 outcome = OUTCOMES[int(before.get(("next", "outcome")).reshape(-1)[row])]
-                rec.log(f"{episode_path(row)}/outcome", rr.TextLog(f"{outcome} after {step} steps"))
+                rec.log(f"{episode_path(e)}/outcome", rr.TextLog(f"{outcome} after {step} steps"))
 
     def _log_filaments(self, p: str, state: TensorDictBase, plume: int) -> None:
         live = state.get("active")[plume].nonzero().squeeze(-1)
@@ -286,7 +312,8 @@ class RerunEpisodeLogger:
         tabs = []
         policy = getattr(self, "policy", None)  # set by the first on_reset
         maps = hasattr(policy, "pi") and hasattr(policy, "alpha")
-        for row in self.rows or range(self.episodes):
+        default = self.episode_ids if self.episode_ids is not None else range(self.episodes)
+        for row in self.logged or default:
             p, m = episode_path(row), f"{episode_path(row)}/metrics"
             side: list[Any] = [
                 rrb.TimeSeriesView(origin=m, contents=[f"+ {m}/reward"], name="reward"),
@@ -323,11 +350,13 @@ class RecordSummary:
         path: The ``.rrd`` file.
         policy: The policy's name.
         episodes: One ``(outcome, steps)`` per recorded episode.
+        indices: The recorded episodes' indices in the evaluation, in the same order.
     """
 
     path: Path
     policy: str
     episodes: tuple[tuple[str, int], ...]
+    indices: tuple[int, ...] = ()
 
 
 def check_rrd_path(out: str | os.PathLike) -> Path:
@@ -382,46 +411,77 @@ def record_episodes(
     scenario: str | os.PathLike = "paper",
     *,
     out: str | os.PathLike,
-    episodes: int = 4,
+    episodes: int | None = None,
     seed: int = 0,
     overrides: dict[str, Any] | None = None,
     flow_grid: tuple[int, int] = (12, 12),
     flow_every: int = 5,
     max_filaments: int = 3000,
+    episode_ids: Sequence[int] | None = None,
+    num_envs: int | None = None,
 ) -> RecordSummary:
     """Runs ``policy`` for ``episodes`` evaluation episodes and saves them as a rerun recording.
 
     The episodes are the evaluation protocol's (:func:`~plume_rl.evaluation.evaluate` with ``num_envs = episodes``):
-    episode ``i`` here is episode ``i`` of ``plume-rl evaluate POLICY --seed S --num-envs N --episodes N``.
+    episode ``i`` here is episode ``i`` of ``plume-rl evaluate POLICY --seed S --num-envs N --episodes N``. With
+    ``episode_ids`` and ``num_envs``, it records those episodes of ``plume-rl evaluate POLICY --seed S --num-envs
+    NUM_ENVS`` instead (the waves up to the last of them run; only the named episodes are logged), such as the ones
+    a paired comparison lists as found by only one of two policies.
 
     Args:
         policy: A policy name, a trained policy's file or run folder, or a :class:`~plume_rl.policies.PolicySpec`.
         scenario: A built-in scenario name or a YAML path.
         out: The ``.rrd`` file to write; it must not exist.
-        episodes: Episodes to record (>= 1).
+        episodes: Episodes to record (>= 1; default 4); not with ``episode_ids``.
         seed: The evaluation seed.
         overrides: Scenario values to replace.
         flow_grid: ``(nx, ny)`` arrows of the flow field.
         flow_every: Steps between flow-field frames.
         max_filaments: Filaments per frame, at most.
+        episode_ids: The protocol's episodes to record (indices at ``num_envs`` vehicles per wave).
+        num_envs: The vehicles per wave that ``episode_ids`` refer to; only with them (it is required then: the
+            same index is another episode at another wave size).
 
     Returns:
-        The file, the policy's name and the recorded episodes' outcomes.
+        The file, the policy's name and the recorded episodes' indices and outcomes.
 
     Raises:
-        ValueError: If ``out`` does not end in ``.rrd``, or on any bad evaluation input.
+        ValueError: If ``out`` does not end in ``.rrd``, ``episode_ids`` are bad or come without ``num_envs`` (or
+            ``num_envs`` without them), or on any bad evaluation input.
         FileExistsError: If ``out`` exists.
         FileNotFoundError: If ``out``'s folder, the scenario file or the policy path does not exist.
     """
     from plume_rl.evaluation import prepare_evaluation
 
     path = check_rrd_path(out)
-    prepared = prepare_evaluation(
-        policy, scenario, episodes=episodes, seed=seed, num_envs=episodes, overrides=overrides
-    )
-    options = {"episodes": episodes, "flow_grid": flow_grid, "flow_every": flow_every, "max_filaments": max_filaments}
+    if episode_ids is None:
+        if num_envs is not None:
+            raise ValueError("num_envs goes with episode_ids (the wave size their indices refer to)")
+        episodes = 4 if episodes is None else episodes
+        check("episodes", episodes, ge=1, integer=True)
+        ids, b, total = tuple(range(episodes)), episodes, episodes
+    else:
+        if episodes is not None:
+            raise ValueError("give episodes or episode_ids, not both")
+        if num_envs is None:
+            raise ValueError(
+                "episode_ids need num_envs: an episode's index depends on the vehicles per wave of the evaluation "
+                "that named it (plume-rl evaluate's --num-envs)"
+            )
+        ids = _episode_ids(episode_ids)
+        check("num_envs", num_envs, ge=1, integer=True)
+        b, total = num_envs, (ids[-1] // num_envs + 1) * num_envs
+    prepared = prepare_evaluation(policy, scenario, episodes=total, seed=seed, num_envs=b, overrides=overrides)
+    options = {"flow_grid": flow_grid, "flow_every": flow_every, "max_filaments": max_filaments}
+    if episode_ids is None:
+        options["episodes"] = len(ids)
+    else:
+        options["episode_ids"] = ids
     with rrd_file(path, **options) as logger:
         report = prepared.run(observer=logger)
     return RecordSummary(
-        path=path, policy=prepared.policy_name, episodes=tuple((r.outcome, r.steps) for r in report.records)
+        path=path,
+        policy=prepared.policy_name,
+        episodes=tuple((report.records[i].outcome, report.records[i].steps) for i in ids),
+        indices=ids,
     )
