@@ -35,29 +35,24 @@ class Parser(argparse.ArgumentParser):
         raise ArgumentError(f"{self.prog}: {message} (see {self.prog} --help)")
 
 
-def positive_int(text: str) -> int:
-    """An argparse type: an integer >= 1."""
+def _integer(text: str, low: int) -> int:
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+        raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text.strip()!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
     return value
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    return _integer(text, 1)
 
 
 def index_list(text: str) -> list[int]:
     """An argparse type: comma-separated integers >= 0, e.g. ``64,209,946``."""
-    out = []
-    for part in text.split(","):
-        try:
-            value = int(part)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected indices such as 64,209, got {part.strip()!r}") from None
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"indices must be >= 0, got {value} in {text!r}")
-        out.append(value)
-    return out
+    return [_integer(part, 0) for part in text.split(",")]
 
 
 def positive_float(text: str) -> float:
