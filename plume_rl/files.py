@@ -3,7 +3,8 @@
 Every writer of the package goes through :func:`atomic_write` (a file) or :func:`atomic_directory` (a folder):
 the content goes to a temporary sibling (``.<name>.<random>.tmp`` for files, ``.<name>.tmp-<random>`` for
 folders), is flushed to disk and then renamed into place, so a crash leaves the old version or the new one, never a
-partial one. A temporary left by a crash starts with a dot, next to its destination, and is never read.
+partial one. A temporary left by a crash starts with a dot, next to its destination, and is never read. The one file
+written in place is a run folder's ``run.lock`` (:func:`plume_rl.runs.hold_run_dir`): a lock must stay the same file.
 """
 
 from __future__ import annotations

@@ -86,6 +86,23 @@ def test_a_held_run_dir_is_refused_to_a_second_holder_and_free_again_after(tmp_p
         pass
 
 
+@pytest.mark.skipif(os.name != "posix", reason="the lock is fcntl's")
+def test_a_filesystem_without_locks_warns_and_trains_unguarded(tmp_path, monkeypatch):
+    import errno
+
+    from plume_rl.runs import dirs
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(dirs.fcntl, "flock", no_locks)
+    d = create_run_dir("r", root=tmp_path)
+    ran = False
+    with pytest.warns(UserWarning, match="gives no lock"), hold_run_dir(d):
+        ran = True
+    assert ran
+
+
 def test_config_save_and_refuse_overwrite(tmp_path):
     cfg = {"algo": "sac", "lr": 3e-4, "sizes": (64, 64), "env": {"num_envs": 8}}
     save_config(tmp_path, cfg)

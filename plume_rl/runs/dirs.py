@@ -18,6 +18,7 @@ from __future__ import annotations
 import os
 import socket
 import time
+import warnings
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
@@ -113,7 +114,7 @@ def hold_run_dir(path: str | os.PathLike) -> Iterator[Path]:
     as ``plume-rl train --resume DIR`` started twice, or a sweep resumed while a trial of the killed one still runs.
     ``run.lock`` holds a note of its holder (host, process id, start time), which the refusal quotes; it is the one
     file plume-rl writes in place, since a lock must stay the same file. Where ``fcntl`` is missing (Windows) it
-    holds nothing.
+    holds nothing, and on a filesystem without locks it warns and holds nothing.
 
     Args:
         path: The run folder (it must exist).
@@ -131,6 +132,7 @@ def hold_run_dir(path: str | os.PathLike) -> Iterator[Path]:
     lock = path / LOCK_FILE
     fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
     try:
+        held = True
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -138,9 +140,13 @@ def hold_run_dir(path: str | os.PathLike) -> Iterator[Path]:
             raise RunDirBusy(
                 f"{path} is held by another training ({holder}); wait for it to end, or stop it, then try again"
             ) from None
-        note = f"host {socket.gethostname()}, pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}"
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, note.encode() + b"\n", 0)
+        except OSError as e:  # a filesystem without locks (some network mounts): train on, unguarded, and say so
+            warnings.warn(f"{lock}: this filesystem gives no lock ({e}); the run folder is not held", stacklevel=3)
+            held = False
+        if held:
+            note = f"host {socket.gethostname()}, pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M:%S')}"
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, note.encode() + b"\n", 0)
         yield path
     finally:
         os.close(fd)  # closing the last descriptor releases the lock
