@@ -36,18 +36,12 @@ def _record(args: argparse.Namespace) -> int:
         raise ValueError("--steps applies to --out FILE.npz; episodes run until they end")
     from plume_rl.viz.rerun_log import record_episodes
 
-    if args.episode_ids is not None and args.episodes is not None:
-        raise ValueError("give --episodes (the first N) or --episode-ids (those episodes), not both")
-    if (args.episode_ids is None) != (args.num_envs is None):
-        raise ValueError(
-            "--episode-ids and --num-envs go together: an episode's index depends on the vehicles per wave of the "
-            "evaluation that named it (plume-rl evaluate's --num-envs, 100 in the quality bars)"
-        )
+    # record_episodes checks --episodes, --episode-ids and --num-envs against each other
     summary = record_episodes(
         args.policy or "dp",
         args.scenario,
         out=out,
-        episodes=None if args.episode_ids is not None else 10 if args.episodes is None else args.episodes,
+        episodes=10 if args.episodes is None and args.episode_ids is None else args.episodes,
         seed=args.seed,
         overrides=overrides(args.set),
         flow_grid=(12, 12) if args.grid is None else tuple(args.grid),

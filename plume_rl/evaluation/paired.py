@@ -107,15 +107,13 @@ def paired_comparison(a: Sequence[EpisodeRecord], b: Sequence[EpisodeRecord]) ->
         ValueError: If the two lists differ in length or in an episode (its index, start or source), naming the first
             such episode: the evaluations did not run on the same episodes.
     """
-    _check_same_episodes(a, b)
-    found = [(x.outcome == "found", y.outcome == "found") for x, y in zip(a, b, strict=True)]
-    only_a = sum(fa and not fb for fa, fb in found)
-    only_b = sum(fb and not fa for fa, fb in found)
+    ids_a, ids_b = discordant_episodes(a, b)  # which also checks that they are the same episodes
+    only_a, only_b = len(ids_a), len(ids_b)
     n = len(a)
     d = [float(x.steps - y.steps) for x, y in zip(a, b, strict=True)]
     mean = math.fsum(d) / n
     se = math.sqrt(math.fsum((v - mean) ** 2 for v in d) / (n - 1) / n) if n > 1 else math.nan
-    both = [v for v, (fa, fb) in zip(d, found, strict=True) if fa and fb]
+    both = [v for v, x, y in zip(d, a, b, strict=True) if x.outcome == "found" and y.outcome == "found"]
     return {
         "episodes": float(n),
         "found_both": float(len(both)),
