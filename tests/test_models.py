@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.envs.utils import ExplorationType, check_env_specs, set_exploration_type
-from torchrl.modules import set_recurrent_mode
+from torchrl.modules import TanhModule, set_recurrent_mode
 from torchrl.objectives import ClipPPOLoss, DDPGLoss
 
 from plume_rl.envs.factory import make_env
@@ -31,6 +31,8 @@ from plume_rl.modules import (
     q_critic,
     wrap_heading,
 )
+from plume_rl.modules.frames import _VectorHeading
+from plume_rl.training.losses import circular_distance
 from plume_rl.transforms.observation import standard_transforms
 
 B, MAX_STEPS, OBS = 4, 30, 9
@@ -298,6 +300,61 @@ def test_upflow_frame_actor_steers_relative_to_the_measured_upflow(recurrent):
     # upflow is 0 (flow along -x), pi (flow along +x) and -pi/2 (flow along +y)
     assert wrap_heading(heading - torch.tensor([math.pi / 2, -math.pi / 2, 0.0])).abs().max() < 1e-5
     assert in_heading_range(heading)
+
+
+@pytest.mark.parametrize("recurrent", [False, True])
+@pytest.mark.parametrize("frame", ["absolute", "upflow"])
+def test_vector_heading_output_is_atan2_of_two_entries_starting_at_zero(recurrent, frame):
+    kw = dict(frame=frame, heading_output="vector")
+    actor = lstm_actor(OBS, hidden_size=8, head=(8,), **kw) if recurrent else mlp_actor(OBS, **kw)
+    env = _recurrent_env(actor) if recurrent else make()
+    last = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1]
+    assert last.out_features == 2 and last.bias.tolist() == [1.0, 0.0]  # an untrained actor heads at 0 rad
+    td = env.reset()[:4]
+    td["flow"] = torch.tensor([[-1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    up = torch.tensor([0.0, math.pi, -math.pi / 2, math.pi / 2]) if frame == "upflow" else torch.zeros(4)
+    with torch.no_grad():
+        torch.nn.init.zeros_(last.weight)
+        last.bias.copy_(torch.tensor([-1.0, -1.0]))  # atan2(-1, -1) = -3/4 pi
+        out = actor(td)
+    assert out["action_param"].shape == (4, 2)
+    heading = out["action"].squeeze(-1)
+    assert wrap_heading(heading - up + 0.75 * math.pi).abs().max() < 1e-5
+    assert in_heading_range(heading)
+    with pytest.raises(ValueError, match="heading_output must be one of"):
+        mlp_actor(OBS, heading_output="sine")
+
+
+def test_vector_heading_turns_through_downflow_where_the_tanh_output_saturates():
+    """A cast's turn, -105 deg to +102 deg from upflow, learned by the circular loss from the pre-activation.
+
+    The loss's gradient turns the heading the short way, through straight downflow (+-pi): the pi tanh output ends
+    there and saturates (docs/training.md, the twenty-sixth session), the atan2 output passes it.
+    """
+    start, target = math.radians(-105.0), torch.tensor([math.radians(102.0)])
+    tanh_out = TanhModule(in_keys=["p"], out_keys=["a"], low=-math.pi, high=math.pi)
+    vector_out = _VectorHeading()
+    finals = {}
+    for name, p0, head in (
+        ("tanh", torch.tensor([math.atanh(start / math.pi)]), lambda p: tanh_out(TensorDict(p=p))["a"]),
+        ("vector", torch.tensor([math.cos(start), math.sin(start)]), vector_out),
+    ):
+        p = p0.clone().requires_grad_(True)
+        opt = torch.optim.SGD([p], lr=0.5)
+        for _ in range(200):
+            loss = circular_distance(head(p), target).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            finals[name] = (float(circular_distance(head(p), target).mean()), p.detach())
+    assert finals["vector"][0] < 1e-3  # reached +102 deg
+    tanh_loss, tanh_p = finals["tanh"]
+    assert tanh_loss > 0.5 and float(tanh_p) < -2.5  # stuck at the end, -pi, its tanh saturated
+    # at the origin the vector output's gradient is finite
+    z = torch.zeros(2, requires_grad=True)
+    vector_out(z).sum().backward()
+    assert torch.isfinite(z.grad).all()
 
 
 @pytest.mark.parametrize("recurrent", [False, True])

@@ -62,15 +62,22 @@ def _batch(recurrent: bool, *, resets: bool = False, seed: int = 0) -> TensorDic
     return td
 
 
-def _networks(recurrent: bool, frame: str, shortcut: bool, layer_norm: bool):
+def _networks(recurrent: bool, frame: str, shortcut: bool, layer_norm: bool, heading: str = "tanh"):
     torch.manual_seed(0)
     keys = ["observation", "history"]
     if recurrent:
         actor = lstm_actor(
-            OBS + HIST, in_key=keys, hidden_size=8, num_layers=2, head=(16,), frame=frame, shortcut=shortcut
+            OBS + HIST,
+            in_key=keys,
+            hidden_size=8,
+            num_layers=2,
+            head=(16,),
+            frame=frame,
+            shortcut=shortcut,
+            heading_output=heading,
         )
     else:
-        actor = mlp_actor(OBS + HIST, in_key=keys, hidden=(16, 16), frame=frame)
+        actor = mlp_actor(OBS + HIST, in_key=keys, hidden=(16, 16), frame=frame, heading_output=heading)
     critic = q_critic(
         OBS + HIST,
         in_key=keys,
@@ -85,23 +92,25 @@ def _networks(recurrent: bool, frame: str, shortcut: bool, layer_norm: bool):
     return actor, critic
 
 
-CASES = [
-    (False, "absolute", False, True),
-    (False, "upflow", False, False),
-    (True, "absolute", False, True),
-    (True, "upflow", True, False),
-    (True, "absolute", True, True),
+CASES = [  # recurrent, frame, shortcut, layer_norm, the actor's heading output
+    (False, "absolute", False, True, "tanh"),
+    (False, "upflow", False, False, "tanh"),
+    (False, "upflow", False, True, "vector"),
+    (True, "absolute", False, True, "tanh"),
+    (True, "upflow", True, False, "tanh"),
+    (True, "upflow", True, True, "vector"),
+    (True, "absolute", True, True, "tanh"),
 ]
 
 
 @pytest.mark.parametrize(
-    ("recurrent", "frame", "shortcut", "layer_norm", "resets"),
+    ("recurrent", "frame", "shortcut", "layer_norm", "heading", "resets"),
     [(*case, resets) for case in CASES for resets in ([False, True] if case[0] else [False])],
 )
 def test_forward_entries_gives_the_tensordict_forwards_numbers_and_gradients(
-    recurrent, frame, shortcut, layer_norm, resets
+    recurrent, frame, shortcut, layer_norm, heading, resets
 ):
-    actor, critic = _networks(recurrent, frame, shortcut, layer_norm)
+    actor, critic = _networks(recurrent, frame, shortcut, layer_norm, heading)
     batch = _batch(recurrent, resets=resets)
     for sequences in [False, True] if recurrent else [False]:
         td, entries = batch.clone(), entries_of(batch.clone())
@@ -177,9 +186,9 @@ def _reference_update(learner: TD3Learner, batch: TensorDict, bc_weight: float) 
     }
 
 
-@pytest.mark.parametrize(("recurrent", "frame", "shortcut", "layer_norm"), CASES)
-def test_td3_update_on_tensors_is_the_tensordict_update_to_the_bit(recurrent, frame, shortcut, layer_norm):
-    actor, critic = _networks(recurrent, frame, shortcut, layer_norm)
+@pytest.mark.parametrize(("recurrent", "frame", "shortcut", "layer_norm", "heading"), CASES)
+def test_td3_update_on_tensors_is_the_tensordict_update_to_the_bit(recurrent, frame, shortcut, layer_norm, heading):
+    actor, critic = _networks(recurrent, frame, shortcut, layer_norm, heading)
     kwargs = dict(gamma=0.9, tau=0.1, lr_actor=1e-3, lr_critic=1e-3, policy_noise=0.2, actor_every=1)
     kwargs["recurrent"] = recurrent
     fast = TD3Learner(actor, critic, **kwargs)

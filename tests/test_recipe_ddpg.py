@@ -16,6 +16,7 @@ from plume_rl.cli import main
 from plume_rl.demos import TRAJ_KEY
 from plume_rl.envs import load_scenario
 from plume_rl.evaluation import evaluate, read_training_log
+from plume_rl.policies.policy_file import load_policy
 from plume_rl.runs import Checkpointer, RunDirBusy
 from plume_rl.training.dagger import EXPERT_ACTION_KEY
 from plume_rl.training.losses import circular_distance
@@ -434,6 +435,18 @@ def test_shortcut_lstm_networks_read_the_observation_in_training_and_in_the_poli
         ["observation", "history"] if history else "observation"
     )
     _outputs_ok(run_dir)  # the evaluation rebuilds the actor from its policy file and stack
+
+
+def test_the_vector_heading_output_trains_and_its_policy_file_rebuilds_it(tmp_path):
+    run_dir, _ = train("lstm_ddpg", [*TINY, "replay.slice_len=8", "model.heading_output=vector"], root=tmp_path)
+    policy_file = torch.load(run_dir / "policy.pt", weights_only=False)
+    assert policy_file["builder_kwargs"]["heading_output"] == "vector"
+    actor, _, _ = load_policy(run_dir / "policy.pt")
+    (last,) = [m for m in actor.modules() if isinstance(m, torch.nn.Linear)][-1:]
+    assert last.out_features == 2  # atan2 of two outputs
+    _outputs_ok(run_dir)  # the evaluation rebuilds the actor from its policy file and stack
+    plain, _ = train("lstm_ddpg", [*TINY, "replay.slice_len=8"], root=tmp_path / "plain")
+    assert "heading_output" not in torch.load(plain / "policy.pt", weights_only=False)["builder_kwargs"]
 
 
 def test_privileged_critic_of_the_lstm_actor_is_an_mlp_on_observation_and_offset(tmp_path):

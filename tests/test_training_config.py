@@ -140,6 +140,7 @@ def test_recipe_paths_resolve_from_the_recipe_folder(tmp_path):
         ("ppo", "model.privileged_critic=true", "model.privileged_critic"),
         ("ddpg", "model.shortcut=true", "model.shortcut"),
         ("ppo", "model.shortcut=true", "model.shortcut"),
+        ("lstm_ppo", "model.heading_output=vector", "model.heading_output"),
         ("lstm_ppo", "optim.fused_adam=true", "optim.fused_adam"),
     ],
 )

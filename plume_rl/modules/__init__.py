@@ -29,7 +29,7 @@ from plume_rl.modules.exploration import (
     ou_exploration,
     wrap_heading,
 )
-from plume_rl.modules.frames import ACTION_KEY, FLOW_KEY, FRAMES, HEADING_HIGH, HEADING_LOW, input_dim
+from plume_rl.modules.frames import ACTION_KEY, FLOW_KEY, FRAMES, HEADING_HIGH, HEADING_LOW, HEADING_OUTPUTS, input_dim
 from plume_rl.modules.lstm import lstm_actor, lstm_critic, lstm_gaussian_actor, lstm_value, make_primers
 from plume_rl.modules.mlp import mlp_actor, mlp_critic, mlp_gaussian_actor, mlp_value
 
@@ -39,6 +39,7 @@ __all__ = [
     "FRAMES",
     "HEADING_HIGH",
     "HEADING_LOW",
+    "HEADING_OUTPUTS",
     "HeadingGaussianModule",
     "PlumeEpsilonGreedy",
     "QCritic",

@@ -10,6 +10,13 @@ is continuous across ±π. The stochastic actors (PPO) take the frame too: their
 (:func:`~plume_rl.modules.mlp.mlp_gaussian_actor`). The action written is always the absolute heading the env
 expects, so the policy file, the evaluation and the expert data are the same in both frames.
 
+The deterministic actors' output layer is ``heading_output="tanh"`` (the paper's ``π · tanh`` of one pre-activation)
+or ``"vector"``: ``atan2(y, x)`` of a two-entry ``action_param``, a heading on the whole circle without an end. In the
+upflow frame the ``π · tanh`` output ends at ``±π``, straight downflow, which is where a cast's turn from one side to
+the other passes: a clone taught to make that turn by the circular loss is pushed along the shortest way, into the
+end, and its ``tanh`` saturates there (``docs/training.md``, the twenty-sixth session). The vector output starts
+upflow (its bias ``(1, 0)``) and turns either way.
+
 The entries the factories share (:data:`ACTION_KEY`, :data:`FLOW_KEY`, an input's :data:`Keys`) and
 :func:`input_dim` live here too.
 """
@@ -27,7 +34,7 @@ from torchrl.modules import IndependentNormal, ProbabilisticActor, TanhModule, T
 
 from plume_rl.physics.geometry import upflow_heading, wrap_angle
 
-__all__ = ["ACTION_KEY", "FLOW_KEY", "FRAMES", "HEADING_HIGH", "HEADING_LOW", "input_dim"]
+__all__ = ["ACTION_KEY", "FLOW_KEY", "FRAMES", "HEADING_HIGH", "HEADING_LOW", "HEADING_OUTPUTS", "input_dim"]
 
 #: The action entry every actor writes: the heading (rad).
 ACTION_KEY = "action"
@@ -37,6 +44,8 @@ FLOW_KEY = "flow"
 FRAMES = ("absolute", "upflow")
 #: Bounds of the heading written by the actors (rad).
 HEADING_LOW, HEADING_HIGH = -math.pi, math.pi
+#: Output layers of the deterministic actors: ``π · tanh`` of one pre-activation, or ``atan2`` of a 2-vector.
+HEADING_OUTPUTS = ("tanh", "vector")
 
 #: One entry (a string, or a tuple as a nested key) or a *list* of entries, concatenated in that order.
 Keys = NestedKey | list[NestedKey]
@@ -71,6 +80,38 @@ def _check_frame(frame: str) -> None:
         raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
 
 
+def _check_heading_output(heading_output: str) -> int:
+    """The width of ``action_param`` for ``heading_output`` (1 or 2); an unknown one is a ``ValueError``."""
+    if heading_output not in HEADING_OUTPUTS:
+        raise ValueError(f"heading_output must be one of {HEADING_OUTPUTS}, got {heading_output!r}")
+    return 1 if heading_output == "tanh" else 2
+
+
+class _VectorHeading(nn.Module):
+    """``atan2(y, x)`` of the last dimension's entries ``(x, y)``: a heading (rad) in ``[-π, π]``, shape ``(*B, 1)``.
+
+    The gradient grows as ``1 / |(x, y)|``; at the origin it is undefined, so ``x`` is kept off ``0`` there by
+    ``1e-6``.
+    """
+
+    def forward(self, param: torch.Tensor) -> torch.Tensor:
+        x, y = param[..., :1], param[..., 1:2]
+        x = torch.where((x == 0) & (y == 0), torch.full_like(x, 1e-6), x)
+        return torch.atan2(y, x)
+
+
+def init_heading_output(net: nn.Module, heading_output: str) -> None:
+    """Sets the last linear layer's bias of a ``"vector"`` output to ``(1, 0)``: the untrained actor heads at 0 rad.
+
+    ``0`` is upflow in the upflow frame, as the ``π · tanh`` output's zero pre-activation is. A ``"tanh"`` output is
+    left as built.
+    """
+    if _check_heading_output(heading_output) == 2:
+        last = [m for m in net.modules() if isinstance(m, nn.Linear)][-1]
+        with torch.no_grad():
+            last.bias.copy_(torch.tensor([1.0, 0.0], dtype=last.bias.dtype))
+
+
 def _upflow(flow: torch.Tensor) -> torch.Tensor:
     """The upflow direction ``atan2(-u_y, -u_x)`` (rad), shape ``(*B, 1)``, of flow readings ``(*B, 2)`` (m/s)."""
     return upflow_heading(flow, keepdim=True)
@@ -101,15 +142,17 @@ class _RelativeActionFeatures(nn.Module):
         return torch.cat([torch.cos(relative), torch.sin(relative)], dim=-1)
 
 
-def _heading_output(frame: str) -> list[TensorDictModuleBase]:
-    """The modules from ``action_param`` to ``action`` in ``frame``."""
+def _heading_output(frame: str, heading_output: str = "tanh") -> list[TensorDictModuleBase]:
+    """The modules from ``action_param`` to ``action`` in ``frame``, through ``heading_output``."""
     _check_frame(frame)
+    out_key = ACTION_KEY if frame == "absolute" else "action_relative"
+    if _check_heading_output(heading_output) == 1:
+        first = _heading_tanh("action_param", out_key)
+    else:
+        first = TensorDictModule(_VectorHeading(), in_keys=["action_param"], out_keys=[out_key])
     if frame == "absolute":
-        return [_heading_tanh("action_param")]
-    return [
-        _heading_tanh("action_param", "action_relative"),
-        TensorDictModule(_UpflowHeading(), in_keys=[FLOW_KEY, "action_relative"], out_keys=[ACTION_KEY]),
-    ]
+        return [first]
+    return [first, TensorDictModule(_UpflowHeading(), in_keys=[FLOW_KEY, "action_relative"], out_keys=[ACTION_KEY])]
 
 
 def _action_input(frame: str, action_key: NestedKey, prefix: str) -> tuple[list[TensorDictModuleBase], NestedKey, int]:

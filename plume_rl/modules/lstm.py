@@ -35,7 +35,16 @@ from torch import nn
 from torchrl.envs import TensorDictPrimer
 from torchrl.modules import LSTMModule, ProbabilisticActor
 
-from plume_rl.modules.frames import ACTION_KEY, Keys, _action_input, _heading_output, _keys, _probabilistic
+from plume_rl.modules.frames import (
+    ACTION_KEY,
+    Keys,
+    _action_input,
+    _check_heading_output,
+    _heading_output,
+    _keys,
+    _probabilistic,
+    init_heading_output,
+)
 from plume_rl.modules.mlp import _Cat, _CatThen, _gaussian_head, _mlp
 
 __all__ = ["lstm_actor", "lstm_critic", "lstm_gaussian_actor", "lstm_value", "make_primers"]
@@ -206,6 +215,7 @@ def lstm_actor(
     rec_key: str = "actor_rec",
     frame: str = "absolute",
     shortcut: bool = False,
+    heading_output: str = "tanh",
 ) -> TensorDictSequential:
     """The paper's actor LSTM: an LSTM with ``num_layers`` (2) layers, then a nonlinear output layer to a heading.
 
@@ -222,6 +232,8 @@ def lstm_actor(
         shortcut: The head reads the current observation beside the LSTM's output (``[h_t, o_t]``), so that what the
             present step shows needs no trip through the recurrence (the current-observation shortcut of Ni et al.
             2022's recurrent TD3).
+        heading_output: ``"tanh"`` (``π · tanh`` of one output) or ``"vector"`` (``atan2`` of two: the whole circle,
+            see :mod:`plume_rl.modules.frames`).
 
     Returns:
         A module reading ``in_key``, ``is_init`` and the state, writing ``actor_embed``, ``action_param``, ``action``
@@ -231,12 +243,14 @@ def lstm_actor(
     embed = f"{prefix}_embed"
     pre, lstm_in = _lstm_input(in_key, prefix)
     head_in, width = _head_input(embed, in_key, hidden_size, obs_dim, shortcut)
-    net = _mlp(width, 1, head, activation)  # without the shortcut: the paper's (and earlier policy files') layout
+    # without the shortcut: the paper's (and earlier policy files') layout
+    net = _mlp(width, _check_heading_output(heading_output), head, activation)
+    init_heading_output(net, heading_output)
     return TensorDictSequential(
         *pre,
         _lstm(obs_dim, hidden_size, num_layers, lstm_in, embed, rec_key),
         TensorDictModule(_CatThen(net) if shortcut else net, in_keys=head_in, out_keys=["action_param"]),
-        *_heading_output(frame),
+        *_heading_output(frame, heading_output),
     )
 
 

@@ -22,7 +22,16 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import MLP, ProbabilisticActor, ValueOperator
 
-from plume_rl.modules.frames import ACTION_KEY, Keys, _action_input, _heading_output, _keys, _probabilistic
+from plume_rl.modules.frames import (
+    ACTION_KEY,
+    Keys,
+    _action_input,
+    _check_heading_output,
+    _heading_output,
+    _keys,
+    _probabilistic,
+    init_heading_output,
+)
 
 __all__ = ["mlp_actor", "mlp_critic", "mlp_gaussian_actor", "mlp_value"]
 
@@ -64,6 +73,7 @@ def mlp_actor(
     hidden: Sequence[int] = (256, 256),
     activation: type[nn.Module] = nn.ReLU,
     frame: str = "absolute",
+    heading_output: str = "tanh",
 ) -> TensorDictSequential:
     """A deterministic MLP actor (DDPG): ``action = π · tanh(MLP(obs))`` (relative to upflow in the upflow frame).
 
@@ -75,12 +85,17 @@ def mlp_actor(
         hidden: Hidden layer widths.
         activation: Hidden activation class.
         frame: ``"absolute"`` or ``"upflow"`` (see :mod:`plume_rl.modules.frames`; reads ``flow`` too).
+        heading_output: ``"tanh"`` (``π · tanh`` of one output) or ``"vector"`` (``atan2`` of two: the whole circle,
+            see :mod:`plume_rl.modules.frames`).
 
     Returns:
-        A module reading ``in_key`` and writing ``action_param`` (pre-activation) and ``action`` ``(*B, 1)``.
+        A module reading ``in_key`` and writing ``action_param`` (pre-activation, 1 or 2 wide) and ``action``
+        ``(*B, 1)``.
     """
-    net = TensorDictModule(_mlp(obs_dim, 1, hidden, activation), in_keys=_keys(in_key), out_keys=["action_param"])
-    return TensorDictSequential(net, *_heading_output(frame))
+    mlp = _mlp(obs_dim, _check_heading_output(heading_output), hidden, activation)
+    init_heading_output(mlp, heading_output)
+    net = TensorDictModule(mlp, in_keys=_keys(in_key), out_keys=["action_param"])
+    return TensorDictSequential(net, *_heading_output(frame, heading_output))
 
 
 def mlp_critic(

@@ -142,6 +142,7 @@ def ddpg_networks(
     frame: str = "absolute",
     privileged_critic: bool = False,
     shortcut: bool = False,
+    heading_output: str = "tanh",
     device: str = "cpu",
 ) -> tuple[torch.nn.Module, QCritic, str, dict[str, Any]]:
     """The deterministic actor and the Q critic of the DDPG / TD3 recipes, with their primers appended to ``env``.
@@ -151,7 +152,8 @@ def ddpg_networks(
     ``privileged_critic`` the critic is an MLP (no trunk, for the LSTM actor too) that also reads
     :data:`~plume_rl.transforms.SOURCE_OFFSET_KEY` (build ``env`` with ``training_env(privileged=True)``). With
     ``shortcut`` the LSTM actor's head and the trunk critic's Q heads also read the current observation
-    (:func:`~plume_rl.modules.lstm_actor`).
+    (:func:`~plume_rl.modules.lstm_actor`). ``heading_output`` is the actor's output layer
+    (:data:`~plume_rl.modules.HEADING_OUTPUTS`).
 
     Returns:
         ``(actor, critic, builder, actor_kwargs)``: the policy-file builder (``module:function``) and its arguments.
@@ -166,9 +168,13 @@ def ddpg_networks(
             kwargs["in_key"] = in_key
         if shortcut:  # only when set, so that other policy files keep the paper's arguments
             kwargs["shortcut"] = True
-        actor, builder = lstm_actor(**kwargs), "plume_rl.modules:lstm_actor"
     else:
         kwargs = dict(obs_dim=obs_dim, in_key=in_key, hidden=list(hidden), frame=frame)
+    if heading_output != "tanh":  # only when set, so that other policy files keep their arguments
+        kwargs["heading_output"] = heading_output
+    if recurrent:
+        actor, builder = lstm_actor(**kwargs), "plume_rl.modules:lstm_actor"
+    else:
         actor, builder = mlp_actor(**kwargs), "plume_rl.modules:mlp_actor"
     critic_key, critic_dim = in_key, obs_dim
     if privileged_critic:  # an MLP critic of observation (+ history) and the source offset, even for an LSTM actor

@@ -148,6 +148,7 @@ _PPO_ONLY = (
     "optim.anneal_lr",
 )
 _DDPG_ONLY = (
+    "model.heading_output",
     "optim.tau",
     "optim.actor_every",
     "optim.policy_noise",

@@ -157,6 +157,10 @@ class ModelConfig:
         shortcut: LSTM recipes: the actor's head and the critic's Q heads (recurrent PPO: the Gaussian and value
             heads) read the current input beside the LSTM's output (Ni et al. 2022's recurrent TD3), not only what
             the recurrence carries.
+        heading_output: DDPG recipes: the actor's output layer, ``tanh`` (the paper's ``π · tanh``, bounded at
+            ``±π``) or ``vector`` (``atan2`` of a 2-vector, the whole circle without an end: in the upflow frame the
+            ``tanh`` output's end is straight downflow, where a cast's turn passes; see
+            :mod:`plume_rl.modules.frames`).
     """
 
     hidden: tuple[int, ...] = (256, 256)
@@ -169,6 +173,7 @@ class ModelConfig:
     layer_norm: bool = False
     privileged_critic: bool = False
     shortcut: bool = False
+    heading_output: Literal["tanh", "vector"] = "tanh"
 
     def __post_init__(self) -> None:
         if not self.hidden or any(h < 1 for h in self.hidden):
