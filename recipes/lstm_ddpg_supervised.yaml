@@ -14,6 +14,9 @@
 #   state, like the actor's, is stored with the data (R2D2);
 # - the actor waits optim.actor_delay_frames while the critic learns the clone's own values;
 # - model.frame: upflow: the actor's output is the heading relative to the measured upflow direction;
+# - model.heading_output: vector: that heading is atan2 of two outputs, not pi*tanh of one, whose end at straight
+#   downflow stopped the clone's turns in long casts (since the twenty-sixth session: 99.82 +- 0.08 % over seeds 0-4,
+#   against 99.40 +- 0.27 % with tanh on the same host);
 # - learning rates 10x the paper's (1e-4 / 1e-3);
 # - exploration noise on lost vehicles of 0.3 rad and a 5 % chance of a random heading at first (the ddpg recipes:
 #   0.6 rad and 20 %), annealed to 0.1 rad and 2 %: the clone's search, less disturbed;
@@ -38,6 +41,7 @@ model:
   num_q: 2
   layer_norm: true
   frame: upflow
+  heading_output: vector     # atan2 of a 2-vector: the whole circle (the paper: pi * tanh, which ends at downflow)
 optim:
   lr_actor: 1.0e-4           # paper: 1e-5
   lr_critic: 1.0e-3          # paper: 1e-4

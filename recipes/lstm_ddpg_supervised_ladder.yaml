@@ -2,10 +2,10 @@
 # runs steady, paper, meander and turbulent side by side (env.scenarios: num_envs / 4 vehicles on each), so that
 # every batch holds episodes of every rung. The demonstrations, the validation episodes and the final evaluation stay
 # on `scenario` (paper); score the result on every rung with `plume-rl evaluate RUN --scenario S`
-# (docs/scenarios.md, "The ladder"). Everything else is the default recipe's, but eval.finalists and the exploration
-# noise: its figures were measured before the default recipe chose among finalists and explored less (0.3 rad, 5 %),
-# so it keeps the single best by validation and the other DDPG recipes' noise (0.6 rad, 20 %
-# random headings).
+# (docs/scenarios.md, "The ladder"). Everything else is the default recipe's, but eval.finalists, the exploration
+# noise and the heading output: its figures were measured before the default recipe chose among finalists, explored
+# less (0.3 rad, 5 %) and wrote its heading as atan2 of two outputs, so it keeps the single best by validation, the
+# other DDPG recipes' noise (0.6 rad, 20 % random headings) and the paper's pi * tanh output.
 name: lstm_ddpg_supervised_ladder
 algorithm: lstm_ddpg
 description: "The default supervised LSTM-DPG, trained on the whole scenario ladder (domain randomisation)"
@@ -24,6 +24,7 @@ model:
   num_q: 2
   layer_norm: true
   frame: upflow
+  heading_output: tanh       # the paper's output layer, as its figures were measured (the default recipe: vector)
 optim:
   lr_actor: 1.0e-4           # paper: 1e-5
   lr_critic: 1.0e-3          # paper: 1e-4
