@@ -109,7 +109,7 @@ def init_heading_output(net: nn.Module, heading_output: str) -> None:
     if _check_heading_output(heading_output) == 2:
         last = [m for m in net.modules() if isinstance(m, nn.Linear)][-1]
         with torch.no_grad():
-            last.bias.copy_(torch.tensor([1.0, 0.0], dtype=last.bias.dtype))
+            last.bias.copy_(torch.tensor([1.0, 0.0], dtype=last.bias.dtype, device=last.bias.device))
 
 
 def _upflow(flow: torch.Tensor) -> torch.Tensor:
