@@ -23,7 +23,14 @@ from torchrl.collectors import Collector
 
 from plume_rl.policies.registry import resolve_policy
 from plume_rl.runs import Checkpointer, MetricLogger, ProgressBar, finished_episodes
-from plume_rl.training.blocks import ddpg_networks, expert_data, exploration_module, seed_everything, stored_keys
+from plume_rl.training.blocks import (
+    anneal_learning_rates,
+    ddpg_networks,
+    expert_data,
+    exploration_module,
+    seed_everything,
+    stored_keys,
+)
 from plume_rl.training.cloning import BehaviourCloning
 from plume_rl.training.collection import WorkerEnv, make_collector, merged_batches
 from plume_rl.training.dagger import EXPERT_ACTION_KEY, ExpertLabeller
@@ -296,6 +303,9 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         explore.step(frames)
         # updates: the actor waits optim.actor_delay_frames (the critic first learns the clone's values)
         losses: dict[str, list[float]] = {}
+        if o.anneal_lr:  # both rates decay linearly to 0 over the budget, set from the frames before this batch
+            for opt, lr in ((learner.opt_actor, o.lr_actor), (learner.opt_critic, o.lr_critic)):
+                anneal_learning_rates(opt, [lr], counters["frames"] - frames, cfg.collector.total_frames)
         if counters["frames"] >= cfg.collector.init_random_frames:
             w_bc = p.bc_weight * expert_weight(counters["frames"])
             actor_too = counters["frames"] > o.actor_delay_frames
@@ -310,6 +320,8 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         success = sum(recent) / len(recent) if recent else float("nan")
         metrics = {f"train/{k}": sum(v) / len(v) for k, v in losses.items()}
         metrics.update({"train/success_rate": success, "train/episodes": counters["episodes"]})
+        if o.anneal_lr:
+            metrics["train/lr_actor"] = learner.opt_actor.param_groups[0]["lr"]  # the rate this batch's steps used
         now = time.perf_counter()  # frames/s over the whole batch, collection included (as the PPO recipe logs it)
         metrics["time/fps"] = frames / max(now - t_batch, 1e-9)
         t_batch = now

@@ -449,6 +449,22 @@ def test_the_vector_heading_output_trains_and_its_policy_file_rebuilds_it(tmp_pa
     assert "heading_output" not in torch.load(plain / "policy.pt", weights_only=False)["builder_kwargs"]
 
 
+@pytest.mark.parametrize("recipe", ["ddpg", "lstm_ddpg"])
+def test_anneal_lr_decays_both_learning_rates_linearly_over_the_rl_budget(tmp_path, recipe):
+    extra = [*TINY, "optim.lr_actor=4e-4", "optim.lr_critic=2e-3"] + (
+        ["replay.slice_len=8"] if recipe != "ddpg" else []
+    )
+    run_dir, _ = train(recipe, [*extra, "optim.anneal_lr=true"], root=tmp_path)
+    assert _metric(run_dir, "train/lr_actor") == pytest.approx([4e-4, 3e-4, 2e-4, 1e-4])  # 4 batches of 64 frames
+    modules = torch.load(Checkpointer(run_dir).path(256), weights_only=True)["modules"]
+    assert modules["opt_actor"]["param_groups"][0]["lr"] == pytest.approx(1e-4)  # what the last batch's steps used
+    assert modules["opt_critic"]["param_groups"][0]["lr"] == pytest.approx(5e-4)
+    constant, _ = train(recipe, extra, root=tmp_path / "constant")  # off: the rates stay the recipe's
+    modules = torch.load(Checkpointer(constant).path(256), weights_only=True)["modules"]
+    assert [modules[k]["param_groups"][0]["lr"] for k in ("opt_actor", "opt_critic")] == pytest.approx([4e-4, 2e-3])
+    assert not _metric(constant, "train/lr_actor")
+
+
 def test_privileged_critic_of_the_lstm_actor_is_an_mlp_on_observation_and_offset(tmp_path):
     run_dir, _ = train("lstm_ddpg", [*TINY, "replay.slice_len=8", "model.privileged_critic=true"], root=tmp_path)
     learner = Checkpointer(run_dir).load_last()["modules"]["learner"]

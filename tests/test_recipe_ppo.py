@@ -181,13 +181,6 @@ def test_anneal_lr_decays_both_learning_rates_linearly_over_the_budget(train_ppo
     assert [g["lr"] for g in groups] == pytest.approx([3e-4, 1e-3])
 
 
-def test_anneal_lr_is_an_error_in_the_ddpg_recipes():
-    from plume_rl.config import ConfigError
-
-    with pytest.raises(ConfigError, match=r"'optim.anneal_lr'.*not used by algorithm 'lstm_ddpg'"):
-        load_recipe("lstm_ddpg", ["optim.anneal_lr=true"])
-
-
 def test_checkpoint_every_sets_the_checkpoint_cadence_and_the_last_batch_is_kept(train_ppo, tmp_path):
     extra = ["env.history=0", "collector.total_frames=384", "collector.checkpoint_every=2"]
     run_dir, _ = _run(train_ppo, tmp_path, "ppo", extra)

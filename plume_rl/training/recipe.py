@@ -145,7 +145,6 @@ _PPO_ONLY = (
     "optim.gae_lambda",
     "optim.entropy_coef",
     "optim.ppo_epochs",
-    "optim.anneal_lr",
 )
 _DDPG_ONLY = (
     "model.heading_output",

@@ -210,9 +210,10 @@ class OptimConfig:
         gae_lambda: PPO GAE ``λ``.
         entropy_coef: PPO entropy bonus.
         ppo_epochs: PPO epochs over each batch.
-        anneal_lr: PPO: both learning rates decay linearly to 0 over ``collector.total_frames`` (set before each
-            batch from the frames collected so far; PPO's Atari settings, CleanRL's default), so that the policy
-            settles by the end of the budget. The budget then enters training: a longer run is another run.
+        anneal_lr: Both learning rates decay linearly to 0 over ``collector.total_frames`` (set before each batch
+            from the frames collected so far; PPO's Atari settings, CleanRL's default), so that the policy settles
+            by the end of the budget. The budget then enters training: a longer run is another run. In the DDPG
+            recipes it applies to the RL updates only (pretraining keeps the base rates).
     """
 
     lr_actor: float = 1e-5
