@@ -40,3 +40,4 @@ eval:
   interim_episodes: 200
   keep_best: true            # keep the best actor by validation ...
   finalists: 4               # ... of the 4 best, the one that scores best again on 1,000 episodes of seed 2
+  workers: 2                 # processes that run the evaluations' waves: the same episodes, 1.7-1.8x faster

@@ -52,3 +52,4 @@ eval:
   keep_best: true            # keep the best actor by validation ...
   finalists: 4               # ... of the 4 best, the one that scores best again on 1,000 episodes of seed 2
   average_decay: 0.9995      # the actor's weight average (over ~2,000 updates) is a candidate too
+  workers: 2                 # processes that run the evaluations' waves: the same episodes, 1.7-1.8x faster

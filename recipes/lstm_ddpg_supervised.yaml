@@ -87,3 +87,4 @@ eval:
   finalists: 4               # the 4 best candidates by validation are scored again on 1,000 episodes of seed 2 ...
   finalist_rule: one_se      # ... and of those within one standard error of the best success, the fewest steps win
   finalist_episodes: 1000
+  workers: 2                 # processes that run the evaluations' waves: the same episodes, 1.7-1.8x faster

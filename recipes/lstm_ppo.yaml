@@ -41,3 +41,4 @@ eval:
   interim_episodes: 200
   keep_best: true
   finalists: 4
+  workers: 2                 # processes that run the evaluations' waves: the same episodes, 1.7-1.8x faster

@@ -29,3 +29,4 @@ eval:
   interim_episodes: 200
   keep_best: true
   finalists: 4               # of the 4 best by validation, the one that scores best again on 1,000 episodes of seed 2
+  workers: 2                 # processes that run the evaluations' waves: the same episodes, 1.7-1.8x faster

@@ -379,6 +379,7 @@ def main(cfg, run_dir: Path, *, resume: bool = False) -> dict:  # noqa: C901 (a 
         num_envs=cfg.eval.num_envs,
         device=cfg.device,
         overrides=cfg.env.overrides,
+        workers=cfg.eval.workers,
     )
     if counters["episodes"]:
         plot_learning_curve(run_dir / "episodes.csv", run_dir / "learning_curve.png")

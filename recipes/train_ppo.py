@@ -293,6 +293,7 @@ def main(cfg: RecipeConfig, run_dir: pathlib.Path, *, resume: bool = False) -> d
         num_envs=cfg.eval.num_envs,
         device=cfg.device,
         overrides=cfg.env.overrides,
+        workers=cfg.eval.workers,
     )
     summary = report.summary
     logger.log(

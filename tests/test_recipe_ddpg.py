@@ -36,6 +36,7 @@ TINY = [
     "replay.capacity=4000",
     "eval.episodes=8",
     "eval.num_envs=8",
+    "eval.workers=1",  # the waves in this process, where the tests' patches see them (test_evaluation_workers: 2)
 ]
 
 

@@ -92,6 +92,7 @@ def test_validation_settings_are_the_validation_episodes_under_the_evaluations_r
     assert (v["episodes"], v["seed"], v["num_envs"]) == (50, cfg.eval.validation_seed, 25)
     assert v["seed"] != cfg.eval.seed  # the test episodes stay unseen
     assert (v["history"], v["extra_features"], v["scenario"]) == (8, ("detection_offset",), "paper")
+    assert v["workers"] == cfg.eval.workers == 2  # the shipped recipes run every evaluation's waves in 2 processes
 
 
 def test_every_algorithm_takes_the_action_frame_and_a_bad_one_is_named():

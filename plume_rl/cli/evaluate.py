@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from plume_rl.cli.options import (
+    ArgumentError,
     device_arg,
     episode_options,
     evaluation_seed_arg,
@@ -94,6 +95,9 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     from plume_rl.evaluation.compare import prepare_comparison
 
+    if args.rerun is not None and args.workers > 1:
+        workers = args.workers
+        raise ArgumentError(f"plume-rl evaluate: --rerun records in this process: give --workers 1, not {workers}")
     # Everything is checked, and every env and policy built, before the first episode runs.
     comparison = prepare_comparison(
         args.policies,
@@ -104,6 +108,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         device=args.device,
         overrides=overrides(args.set),
         out=args.out,
+        workers=args.workers,
     )
     for warning in comparison.warnings:
         print(f"plume-rl: warning: {warning}", file=sys.stderr)
@@ -162,6 +167,13 @@ def add_evaluate(sub: argparse._SubParsersAction) -> None:
         help=f"a built-in policy ({', '.join(POLICY_NAMES)}), a policy file, or a run folder with {POLICY_FILE}",
     )
     ev.add_argument("--device", type=device_arg, default="cpu", help="torch device (default: %(default)s)")
+    ev.add_argument(
+        "--workers",
+        type=positive_int,
+        default=1,
+        help="processes that run the waves, one thread each: the same episodes and records, ~1.8x faster with 2 on "
+        "2 cores; not for random, infotaxis or the DP experts (default: %(default)s)",
+    )
     ev.add_argument(
         "--out",
         default=None,

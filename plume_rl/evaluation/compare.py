@@ -113,6 +113,7 @@ def prepare_comparison(
     device: str = "cpu",
     overrides: dict[str, Any] | None = None,
     out: str | os.PathLike | None = None,
+    workers: int = 1,
 ) -> Comparison:
     """Checks every input and builds every evaluation of a comparison; runs nothing.
 
@@ -128,9 +129,11 @@ def prepare_comparison(
         overrides: Scenario values to replace.
         out: The report folder (must not exist); one sub-folder per policy when there are several. Default:
             :func:`~plume_rl.evaluation.report.default_out_dir` of each policy.
+        workers: Processes that run each evaluation's waves (see :func:`~plume_rl.evaluation.protocol.evaluate`).
 
     Raises:
-        ValueError: On a bad policy, scenario value, ``episodes``, ``seed`` or ``num_envs``.
+        ValueError: On a bad policy, scenario value, ``episodes``, ``seed``, ``num_envs`` or ``workers`` (or a
+            policy that cannot run in workers).
         FileNotFoundError: If a scenario file or policy path does not exist.
         FileExistsError: If ``out`` exists.
     """
@@ -169,7 +172,14 @@ def prepare_comparison(
         convergence.append(c)
     evaluations = [
         prepare_evaluation(
-            s, scenario, episodes=episodes, seed=seed, num_envs=num_envs, device=device, overrides=overrides
+            s,
+            scenario,
+            episodes=episodes,
+            seed=seed,
+            num_envs=num_envs,
+            device=device,
+            overrides=overrides,
+            workers=workers,
         )
         for s in specs
     ]

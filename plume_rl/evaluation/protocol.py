@@ -9,14 +9,20 @@ env is reseeded and fully reset, then stepped (no automatic reset) until every r
 early keeps stepping, but its later steps are ignored. Episode ``i = w·B + row``; the first ``episodes`` are kept.
 Since the env's randomness depends only on the seed (policies have their own generators), every policy evaluated with
 the same scenario, ``seed`` and ``num_envs`` meets exactly the same episodes: same sources, same starts, same plumes.
+
+**Workers.** The waves are independent, so ``workers > 1`` runs them in that many one-thread processes
+(:mod:`plume_rl.evaluation.workers`), with the same records as one process gives.
 """
 
 from __future__ import annotations
 
 import os
+import pickle
 import sys
 import time
-from dataclasses import dataclass
+from collections.abc import Iterator
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import torch
@@ -31,6 +37,7 @@ from plume_rl.envs.scenario import Scenario
 from plume_rl.evaluation.report import EvaluationReport
 from plume_rl.evaluation.rollout import EpisodeRecord, rollout_steps
 from plume_rl.evaluation.seeds import evaluation_seed
+from plume_rl.evaluation.workers import shutdown_pool, wave_pool
 from plume_rl.progress import progress_bar
 
 __all__ = [
@@ -76,6 +83,9 @@ class Evaluation:
         overrides: Scenario overrides.
         transforms: Keyword arguments of ``standard_transforms``.
         policy_source: A trained policy's file, else ``None``.
+        scenario: The scenario as given (a name, a path or a :class:`~plume_rl.envs.Scenario`): the workers build
+            their envs from it.
+        workers: Processes that run the waves (1: this one).
     """
 
     policy_name: str
@@ -87,6 +97,8 @@ class Evaluation:
     overrides: dict[str, Any]
     transforms: dict[str, Any]
     policy_source: str | None = None
+    scenario: str | os.PathLike | Scenario | None = None
+    workers: int = 1
 
     @property
     def num_envs(self) -> int:
@@ -160,6 +172,26 @@ class Evaluation:
             )
         return out, n * b
 
+    def _waves(self, observer: EpisodeObserver | None) -> Iterator[tuple[list[EpisodeRecord], int]]:
+        """Each wave's records and vehicle steps, in wave order: run here, or by the worker processes."""
+        if self.workers == 1:
+            for w in range(self.waves):
+                yield self._wave(w, observer)
+            return
+        job, payload = replace(self, env=None, policy=None, workers=1), pickle.dumps(self.policy)
+        where = (self.num_envs, str(self.env.device))
+        pool = wave_pool(self.workers)
+        futures = [pool.submit(_remote_wave, job, payload, *where, w) for w in range(self.waves)]
+        try:
+            for future in futures:
+                yield future.result()
+        except BrokenProcessPool:
+            shutdown_pool()  # a worker died (e.g. killed for memory): the next evaluation starts a new pool
+            raise
+        finally:
+            for future in futures:
+                future.cancel()
+
     def run(self, *, progress: bool = False, observer: EpisodeObserver | None = None) -> EvaluationReport:
         """Runs the waves and returns the report.
 
@@ -168,8 +200,14 @@ class Evaluation:
         Args:
             progress: Print one line per wave on stderr (for logs); without it, a progress bar shows on a terminal.
             observer: Sees every wave's reset and steps (e.g. a
-                :class:`~plume_rl.viz.rerun_log.RerunEpisodeLogger`); ``None`` costs nothing.
+                :class:`~plume_rl.viz.rerun_log.RerunEpisodeLogger`); ``None`` costs nothing. It needs the waves in
+                this process (``workers`` 1).
+
+        Raises:
+            ValueError: If an observer is given with ``workers > 1``.
         """
+        if observer is not None and self.workers > 1:
+            raise ValueError(f"an observer sees the waves in this process: use workers=1, not {self.workers}")
         records: list[EpisodeRecord] = []
         vehicle_steps = 0
         was_training = self.policy.training
@@ -178,8 +216,7 @@ class Evaluation:
         bar = progress_bar(self.episodes, unit="episode", desc=self.policy_name, show=False if progress else None)
         try:
             with set_exploration_type(ExplorationType.DETERMINISTIC):
-                for w in range(self.waves):
-                    recs, n = self._wave(w, observer)
+                for w, (recs, n) in enumerate(self._waves(observer)):
                     records += recs
                     vehicle_steps += n
                     bar.update(min(len(recs), self.episodes - bar.n))
@@ -211,6 +248,64 @@ class Evaluation:
         )
 
 
+def _build_env(
+    scenario: str | os.PathLike | Scenario,
+    num_envs: int,
+    *,
+    seed: int,
+    device: str,
+    overrides: dict[str, Any],
+    transforms: dict[str, Any],
+    name: str,
+) -> EnvBase:
+    """The evaluation env: ``num_envs`` rows, no spare plumes, the policy's standard transforms."""
+    from plume_rl.envs.factory import make_env
+    from plume_rl.transforms import standard_transforms
+
+    base = make_env(scenario, num_envs, seed=evaluation_seed(seed, 0), device=device, spare_plumes=0, **overrides)
+    try:
+        return standard_transforms(base, **transforms)
+    except TypeError as e:
+        raise ValueError(f"policy '{name}': bad transforms {transforms}: {e}") from e
+
+
+def _check_self_contained(policy: TensorDictModuleBase, name: str, workers: int) -> None:
+    """Workers run the waves on copies of the policy: it must not hold an env or draw from a generator of its own."""
+    for sub_name, module in policy.named_modules():
+        where = f" ({sub_name})" if sub_name else ""
+        if isinstance(module, EnvBase):
+            raise ValueError(
+                f"policy '{name}' holds an env of its own{where}, which worker processes cannot share: evaluate it "
+                f"with workers=1, not {workers}"
+            )
+        if any(isinstance(v, torch.Generator) for v in vars(module).values()):
+            raise ValueError(
+                f"policy '{name}' draws from a generator of its own{where} across waves, so its episodes would "
+                f"depend on which process runs which wave: evaluate it with workers=1, not {workers}"
+            )
+
+
+def _remote_wave(
+    job: Evaluation, payload: bytes, num_envs: int, device: str, w: int
+) -> tuple[list[EpisodeRecord], int]:
+    """Wave ``w`` of ``job`` in a worker process: the env built afresh, the policy unpickled from ``payload``."""
+    if job.scenario is None:
+        raise ValueError("an Evaluation runs in workers only as prepare_evaluation makes it (with its scenario)")
+    env = _build_env(
+        job.scenario,
+        num_envs,
+        seed=job.seed,
+        device=device,
+        overrides=job.overrides,
+        transforms=job.transforms,
+        name=job.policy_name,
+    )
+    policy = pickle.loads(payload).to(env.device)
+    policy.eval()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        return replace(job, env=env, policy=policy)._wave(w)
+
+
 def prepare_evaluation(
     policy: Any,
     scenario: str | os.PathLike | Scenario,
@@ -220,20 +315,21 @@ def prepare_evaluation(
     num_envs: int = 64,
     device: str = "cpu",
     overrides: dict[str, Any] | None = None,
+    workers: int = 1,
 ) -> Evaluation:
     """Checks every input, builds the env and the policy, and runs nothing (see :func:`evaluate`).
 
     Raises:
-        ValueError: On a bad ``episodes``, ``seed``, ``num_envs``, policy name, transforms or scenario value
-            (:class:`~plume_rl.config.ConfigError` is a ``ValueError``).
+        ValueError: On a bad ``episodes``, ``seed``, ``num_envs``, ``workers``, policy name, transforms or scenario
+            value (:class:`~plume_rl.config.ConfigError` is a ``ValueError``), or with ``workers > 1`` a policy that
+            holds an env or a generator of its own (``random``, ``infotaxis``, the DP experts).
         FileNotFoundError: If the scenario file or the policy path does not exist.
     """
-    from plume_rl.envs.factory import make_env
     from plume_rl.policies.registry import PolicySpec, resolve_policy
-    from plume_rl.transforms import standard_transforms
 
     check("episodes", episodes, ge=1, integer=True)
     check("num_envs", num_envs, ge=1, integer=True)
+    check("workers", workers, ge=1, integer=True)
     evaluation_seed(seed, 0)
     waves = -(-episodes // num_envs)
     evaluation_seed(seed, waves - 1)  # checks the wave count too
@@ -247,22 +343,31 @@ def prepare_evaluation(
         spec = PolicySpec(name=type(module).__name__, transforms={}, factory=lambda env: module)
     else:
         raise ValueError(f"policy must be a name, a path, a PolicySpec or a TensorDict module, got {policy!r}")
-    base = make_env(scenario, num_envs, seed=evaluation_seed(seed, 0), device=device, spare_plumes=0, **overrides)
-    try:
-        env = standard_transforms(base, **spec.transforms)
-    except TypeError as e:
-        raise ValueError(f"policy '{spec.name}': bad transforms {spec.transforms}: {e}") from e
+    env = _build_env(
+        scenario,
+        num_envs,
+        seed=seed,
+        device=device,
+        overrides=overrides,
+        transforms=dict(spec.transforms),
+        name=spec.name,
+    )
+    module = spec.build(env)
+    if workers > 1:
+        _check_self_contained(module, spec.name, workers)
     source = scenario.name if isinstance(scenario, Scenario) else os.fspath(scenario)
     return Evaluation(
         policy_name=spec.name,
         env=env,
-        policy=spec.build(env),
+        policy=module,
         episodes=episodes,
         seed=seed,
         scenario_source=source,
         overrides=overrides,
         transforms=dict(spec.transforms),
         policy_source=None if spec.source is None else str(spec.source),
+        scenario=scenario,
+        workers=workers,
     )
 
 
@@ -276,6 +381,7 @@ def evaluate(
     device: str = "cpu",
     overrides: dict[str, Any] | None = None,
     progress: bool = False,
+    workers: int = 1,
 ) -> EvaluationReport:
     """Evaluates a policy on fixed episodes (the protocol of Table I).
 
@@ -296,11 +402,21 @@ def evaluate(
         device: Torch device of the env and the policy.
         overrides: Scenario values to replace, e.g. ``{"max_steps": 200}``.
         progress: Print one line per wave on stderr.
+        workers: Processes that run the waves (:mod:`plume_rl.evaluation.workers`): 1 runs them here; ``N > 1``
+            in a kept pool of ``N`` one-thread processes, with the same records. The policy must then hold no env
+            and no generator of its own.
 
     Returns:
         The report.
     """
     prepared = prepare_evaluation(
-        policy, scenario, episodes=episodes, seed=seed, num_envs=num_envs, device=device, overrides=overrides
+        policy,
+        scenario,
+        episodes=episodes,
+        seed=seed,
+        num_envs=num_envs,
+        device=device,
+        overrides=overrides,
+        workers=workers,
     )
     return prepared.run(progress=progress)

@@ -43,18 +43,26 @@ def validation_summary(
     device: str = "cpu",
     overrides: Mapping[str, Any] | None = None,
     extra_features: tuple[str, ...] = (),
+    workers: int = 1,
 ) -> dict[str, float]:
     """The evaluation summary of ``actor`` (deterministic) on ``episodes`` evaluation episodes of ``seed``.
 
     Recipes call it on the validation seeds, never on the test seed, so that choosing a policy by it does not look at
-    the test episodes.
+    the test episodes. ``workers`` processes run the waves (:func:`plume_rl.evaluation.evaluate`).
 
     Returns:
         :func:`plume_rl.evaluation.summarize`'s figures (``success_rate``, ``mean_steps``, ...).
     """
     spec = PolicySpec("interim", stack_kwargs(history, window, extra_features), lambda _env: actor)
     report = evaluate(
-        spec, scenario, episodes=episodes, seed=seed, num_envs=num_envs, device=device, overrides=dict(overrides or {})
+        spec,
+        scenario,
+        episodes=episodes,
+        seed=seed,
+        num_envs=num_envs,
+        device=device,
+        overrides=dict(overrides or {}),
+        workers=workers,
     )
     return dict(report.summary)
 
@@ -303,6 +311,7 @@ def save_and_evaluate(
     num_envs: int,
     device: str = "cpu",
     overrides: Mapping[str, Any] | None = None,
+    workers: int = 1,
 ) -> EvaluationReport:
     """Saves each final actor as a policy file (never over an existing one), then scores ``policy.pt``.
 
@@ -321,6 +330,7 @@ def save_and_evaluate(
         num_envs: Vehicles per evaluation wave.
         device: Torch device of the evaluation.
         overrides: Scenario overrides (the training env's, without training-only rewards).
+        workers: Processes that run the evaluation's waves (:func:`plume_rl.evaluation.evaluate`).
 
     Returns:
         The :class:`~plume_rl.evaluation.EvaluationReport` of ``policy.pt``, also written to ``run_dir/eval``.
@@ -344,6 +354,7 @@ def save_and_evaluate(
         num_envs=num_envs,
         device=device,
         overrides=dict(overrides or {}),
+        workers=workers,
     )
     if not (run_dir / "eval").exists():
         write_report(report, run_dir / "eval")

@@ -112,9 +112,9 @@ class RecipeConfig:
         """The validation episodes' settings, as :class:`~plume_rl.training.finals.BestByValidation` takes them.
 
         The policy's observation stack, the scenario with its own overrides (never the training env's
-        ``env.train_reward``; with ``eval.fused`` the plume as the fused loops), and ``eval.interim_episodes`` episodes
-        of ``eval.validation_seed`` at ``eval.num_envs`` vehicles per wave: episodes disjoint from the final test's, so
-        choosing by them never looks at the test.
+        ``env.train_reward``; with ``eval.fused`` the plume as the fused loops), and ``eval.interim_episodes``
+        episodes of ``eval.validation_seed`` at ``eval.num_envs`` vehicles per wave, run by ``eval.workers``
+        processes: episodes disjoint from the final test's, so choosing by them never looks at the test.
         """
         overrides = with_fused_plume(self.env.overrides) if self.eval.fused else dict(self.env.overrides)
         return {
@@ -127,6 +127,7 @@ class RecipeConfig:
             "num_envs": self.eval.num_envs,
             "device": self.device,
             "overrides": overrides,
+            "workers": self.eval.workers,
         }
 
     def demos_path(self) -> Path | None:

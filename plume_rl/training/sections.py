@@ -451,6 +451,9 @@ class EvalConfig:
             ``fast`` extra; on a Farrell flow): the same statistics from another random stream, 2.2-2.4x faster at
             ``num_envs`` = 100. The final evaluation keeps the scenario's own kernels: its episodes stay the
             protocol's test episodes, comparable with every other policy's.
+        workers: Processes that run every evaluation's waves (validation, finalists, the final test;
+            :mod:`plume_rl.evaluation.workers`): 1 runs them in the training process; ``N > 1`` in ``N`` one-thread
+            processes, with the same episodes and records (1.7-1.8x faster with 2 on 2 cores).
     """
 
     episodes: int = 1000
@@ -466,9 +469,11 @@ class EvalConfig:
     finalist_rule: str = "success"
     average_decay: float = 0.0
     fused: bool = False
+    workers: int = 1
 
     def __post_init__(self) -> None:
         check("episodes", self.episodes, gt=0)
+        check("workers", self.workers, ge=1, integer=True)
         _check_fused(self.fused)
         check("average_decay", self.average_decay, ge=0, lt=1)
         check("every_frames", self.every_frames, ge=0)
