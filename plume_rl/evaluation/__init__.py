@@ -4,6 +4,7 @@
   demonstrations and the figures), :class:`EpisodeRecord`, the quick runner :func:`run_episodes`.
 - :mod:`plume_rl.evaluation.seeds`: evaluation and training seeds.
 - :mod:`plume_rl.evaluation.protocol`: :func:`prepare_evaluation`, :func:`evaluate`, :func:`compare`.
+- :mod:`plume_rl.evaluation.workers`: the worker processes that run an evaluation's waves (``workers > 1``).
 - :mod:`plume_rl.evaluation.metrics`: :func:`summarize`, :func:`wilson_interval`, :func:`binomial_standard_error`,
   convergence of a training log.
 - :mod:`plume_rl.evaluation.report`: :class:`EvaluationReport`, :func:`write_report`, :func:`read_episodes`,

@@ -8,8 +8,8 @@ one and two threads: 19.1 and 19.5 s for 256 episodes), while a second process o
 The pool is the standard library's :class:`~concurrent.futures.ProcessPoolExecutor` with the ``spawn`` start
 method (a fork of a process whose OpenMP threads have run can hang), each worker on one thread. It is made on first
 use and kept for the process's later evaluations (a training run's validations), since starting a worker costs
-~6 s of imports; a call with another worker count replaces it. A worker whose caller is gone (killed, even by
-SIGKILL, which runs no clean-up) exits within a second. Spawned workers import the caller's ``__main__``
+~6 s of imports; a call with another worker count replaces it. On POSIX a worker whose caller is gone (killed, even
+by SIGKILL, which runs no clean-up) exits within a second. Spawned workers import the caller's ``__main__``
 module as ``__mp_main__``: a script that evaluates with workers needs the usual ``if __name__ == "__main__":``
 guard.
 """
