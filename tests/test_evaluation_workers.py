@@ -64,6 +64,12 @@ def test_policies_with_their_own_env_or_generator_are_refused_before_any_work(na
     assert not workers._POOL  # no worker was started
 
 
+def test_a_single_wave_runs_here():
+    workers.shutdown_pool()
+    report = evaluate("upflow", SCENARIO, episodes=4, num_envs=4, overrides=OVER, workers=2)
+    assert report.waves == 1 and len(report.records) == 4 and not workers._POOL
+
+
 def test_an_observer_needs_the_waves_in_this_process():
     workers.shutdown_pool()
     ev = prepare_evaluation("upflow", SCENARIO, episodes=4, num_envs=4, overrides=OVER, workers=2)
@@ -112,12 +118,15 @@ def test_a_recipe_run_with_workers_is_the_run_without(tmp_path):
 
     keep = ["eval.every_frames=128", "eval.interim_episodes=8", "eval.keep_best=true", "eval.finalists=2"]
     runs = {}
+    workers.shutdown_pool()
     for n in (1, 2):
-        over = [*TINY, "replay.slice_len=8", *keep, "eval.finalist_episodes=8", f"eval.workers={n}"]
+        over = [*TINY, "replay.slice_len=8", *keep, "eval.finalist_episodes=8", "eval.num_envs=4"]  # 2 waves each
+        over.append(f"eval.workers={n}")
         run_dir, _ = train("lstm_ddpg", over, root=tmp_path / f"w{n}")
         training = json.loads((run_dir / "training.json").read_text())
         evals = [ln for ln in (run_dir / "metrics.csv").read_text().splitlines() if ",eval/" in ln]
         runs[n] = ((run_dir / "eval" / "episodes.csv").read_text(), training["finalists"], evals)
+        assert bool(workers._POOL) == (n == 2)  # the run with workers did use them
     assert runs[1] == runs[2] and len(runs[1][1]) == 2 and len(runs[1][2]) >= 3
 
 

@@ -173,8 +173,11 @@ class Evaluation:
         return out, n * b
 
     def _waves(self, observer: EpisodeObserver | None) -> Iterator[tuple[list[EpisodeRecord], int]]:
-        """Each wave's records and vehicle steps, in wave order: run here, or by the worker processes."""
-        if self.workers == 1:
+        """Each wave's records and vehicle steps, in wave order: run here, or by the worker processes.
+
+        A single wave runs here whatever ``workers`` says: there is nothing to share, and the records are the same.
+        """
+        if self.workers == 1 or self.waves == 1:
             for w in range(self.waves):
                 yield self._wave(w, observer)
             return
