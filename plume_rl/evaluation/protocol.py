@@ -181,6 +181,8 @@ class Evaluation:
             for w in range(self.waves):
                 yield self._wave(w, observer)
             return
+        if self.scenario is None:  # before any worker starts
+            raise ValueError("an Evaluation runs in workers only as prepare_evaluation makes it (with its scenario)")
         job, payload = replace(self, env=None, policy=None, workers=1), pickle.dumps(self.policy)
         where = (self.num_envs, str(self.env.device))
         pool = wave_pool(self.workers)
@@ -292,8 +294,6 @@ def _remote_wave(
     job: Evaluation, payload: bytes, num_envs: int, device: str, w: int
 ) -> tuple[list[EpisodeRecord], int]:
     """Wave ``w`` of ``job`` in a worker process: the env built afresh, the policy unpickled from ``payload``."""
-    if job.scenario is None:
-        raise ValueError("an Evaluation runs in workers only as prepare_evaluation makes it (with its scenario)")
     env = _build_env(
         job.scenario,
         num_envs,
@@ -303,7 +303,7 @@ def _remote_wave(
         transforms=job.transforms,
         name=job.policy_name,
     )
-    policy = pickle.loads(payload).to(env.device)
+    policy = pickle.loads(payload)  # on the env's device already: prepare_evaluation built it there
     policy.eval()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         return replace(job, env=env, policy=policy)._wave(w)
